@@ -1,0 +1,5 @@
+import sys
+
+from merlin.cli import main
+
+sys.exit(main())

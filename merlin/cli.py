@@ -1,0 +1,44 @@
+"""``merlin <name> [args]``: run a merlin executable without ros2cli.
+
+On a ROS install users type ``ros2 run merlin <name> --ros-args ...``.  PyPI
+has no ros2cli, so in a venv ``merlin <name> --ros-args ...`` runs the very
+same ``main(args)``: the list of programs is the package's console-script
+entry points, declared once in ``setup.py``.
+"""
+import sys
+from importlib import metadata
+
+DIST = 'merlin'
+
+
+def executables():
+    """Return ``{name: EntryPoint}`` for every merlin executable."""
+    try:
+        dist = metadata.distribution(DIST)
+    except metadata.PackageNotFoundError:
+        return {}
+    return {ep.name: ep for ep in dist.entry_points
+            if ep.group == 'console_scripts' and ep.name != 'merlin'}
+
+
+def _usage(progs):
+    names = '\n'.join(f'  {n}' for n in sorted(progs)) or '  (none: is merlin installed?)'
+    return ('usage: merlin <executable> [args] [--ros-args ...]\n\n'
+            f'executables:\n{names}\n\n'
+            'On a ROS install, `ros2 run merlin <executable> ...` is the same program.\n')
+
+
+def main(argv=None):
+    argv = list(sys.argv[1:] if argv is None else argv)
+    progs = executables()
+    if not argv or argv[0] in ('-h', '--help', 'help'):
+        sys.stdout.write(_usage(progs))
+        return 0 if argv else 2
+    name, rest = argv[0], argv[1:]
+    if name not in progs:
+        sys.stderr.write(f"merlin: no executable named '{name}'\n\n" + _usage(progs))
+        return 2
+    func = progs[name].load()
+    # main(args) receives argv the way ros2 run passes it: program name first.
+    sys.argv = [name] + rest
+    return func(args=sys.argv) or 0

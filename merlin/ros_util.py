@@ -1,0 +1,128 @@
+"""Glue shared by every merlin node: start-up, parameters, message conversion.
+
+Nodes stay thin adapters: they declare parameters through :func:`declare`,
+convert messages with the functions here and call the pure libraries.
+"""
+import math
+import sys
+
+import rclpy
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange,
+                                ParameterDescriptor, SetParametersResult)
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+
+from merlin_formation.model import State
+
+
+class StartupError(Exception):
+    """A node refuses to start; the message says which value and which bound."""
+
+
+def run(node_factory, args=None):
+    """Run one node the demo_nodes_py way; return a process exit code.
+
+    A :class:`StartupError` raised while the node is being built (bad
+    parameters, gains outside the stability region, ...) is logged as one
+    clear line and gives exit code 2, never a traceback.
+    """
+    rclpy.init(args=args)
+    node = None
+    code = 0
+    try:
+        node = node_factory()
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        executor.spin()
+    except StartupError as exc:
+        sys.stderr.write(f'[merlin] refused to start: {exc}\n')
+        code = 2
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            closer = getattr(node, 'close', None)
+            if closer is not None:
+                closer()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+_TYPE_OF = {float: 'double', int: 'integer', bool: 'bool', str: 'string'}
+
+
+def declare(node, name, default, description, unit=None, low=None, high=None,
+            choices=None, read_only=False):
+    """Declare a parameter with a descriptor carrying description, unit and range.
+
+    The range in the descriptor lets ``ros2 param describe`` show it; the
+    node's own pure validator is still the one that refuses bad values.
+    """
+    text = description + (f' [{unit}]' if unit else '')
+    if choices:
+        text += ' (one of: ' + ', '.join(choices) + ')'
+    desc = ParameterDescriptor(description=text, read_only=read_only)
+    if isinstance(default, float) and low is not None and high is not None:
+        desc.floating_point_range = [FloatingPointRange(from_value=float(low),
+                                                        to_value=float(high), step=0.0)]
+    elif isinstance(default, int) and not isinstance(default, bool) \
+            and low is not None and high is not None:
+        desc.integer_range = [IntegerRange(from_value=int(low), to_value=int(high), step=0)]
+    return node.declare_parameter(name, default, desc).value
+
+
+def params_dict(node, names):
+    """Current values of ``names`` as a plain dict."""
+    return {n: node.get_parameter(n).value for n in names}
+
+
+def set_result(error):
+    """``SetParametersResult`` from a validator's error string (``None`` = ok)."""
+    return SetParametersResult(successful=error is None, reason=error or '')
+
+
+def stamp_to_sec(stamp):
+    return stamp.sec + stamp.nanosec * 1e-9
+
+
+def sec_to_stamp(t, stamp):
+    """Fill a ``builtin_interfaces/Time`` from seconds; return it."""
+    ns = int(round(t * 1e9))
+    stamp.sec, stamp.nanosec = divmod(ns, 1_000_000_000)
+    return stamp
+
+
+def yaw_from_quaternion(q):
+    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+
+
+def odom_to_state(msg):
+    """``nav_msgs/Odometry`` -> :class:`State` (stamp = measurement time)."""
+    p = msg.pose.pose
+    return State(t=stamp_to_sec(msg.header.stamp), x=p.position.x, y=p.position.y,
+                 theta=yaw_from_quaternion(p.orientation),
+                 v=msg.twist.twist.linear.x, omega=msg.twist.twist.angular.z)
+
+
+def state_to_odom(state, msg, frame_id='odom', child_frame_id='base_link'):
+    """Fill ``nav_msgs/Odometry`` from a :class:`State`; return it."""
+    sec_to_stamp(state.t, msg.header.stamp)
+    msg.header.frame_id = frame_id
+    msg.child_frame_id = child_frame_id
+    p = msg.pose.pose
+    p.position.x, p.position.y, p.position.z = float(state.x), float(state.y), 0.0
+    p.orientation.x = p.orientation.y = 0.0
+    p.orientation.z = math.sin(state.theta / 2.0)
+    p.orientation.w = math.cos(state.theta / 2.0)
+    msg.twist.twist.linear.x = float(state.v)
+    msg.twist.twist.angular.z = float(state.omega)
+    return msg
+
+
+def fill_cmd(msg, t, v, omega, frame_id='base_link'):
+    """Fill ``geometry_msgs/TwistStamped``: linear.x = v [m/s], angular.z = omega [rad/s]."""
+    sec_to_stamp(t, msg.header.stamp)
+    msg.header.frame_id = frame_id
+    msg.twist.linear.x = float(v)
+    msg.twist.angular.z = float(omega)
+    return msg

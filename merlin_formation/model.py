@@ -1,0 +1,163 @@
+"""Car-like kinematics (2.20), actuator limits (3.5) and formation outputs (3.1)-(3.2).
+
+Symbols follow the dissertation: ``q = [x, y, theta]`` is the pose of the
+mid-point of the rear axle, ``u = [v, beta]`` the speed and the equivalent
+front-wheel steering angle, ``l`` the wheelbase.  Angles are in rad, lengths
+in m, times in s.
+"""
+import math
+from dataclasses import dataclass
+from typing import NamedTuple
+
+
+class State(NamedTuple):
+    """A measured robot state, as carried by ``nav_msgs/Odometry``.
+
+    ``t`` is the measurement time [s]; ``v`` [m/s] the speed and ``omega``
+    [rad/s] the yaw rate, ``omega = v tan(beta) / l``.
+    """
+
+    t: float
+    x: float
+    y: float
+    theta: float
+    v: float = 0.0
+    omega: float = 0.0
+
+
+def wrap(angle):
+    """Wrap an angle to ``[-pi, pi)`` [rad]."""
+    return (angle + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def check_finite(name, value):
+    """Raise ``ValueError`` naming ``name`` unless ``value`` is a finite real."""
+    try:
+        ok = math.isfinite(value)
+    except TypeError:
+        raise ValueError(f'{name} must be a real number, got {value!r}') from None
+    if not ok:
+        raise ValueError(f'{name} must be finite, got {value!r}')
+    return float(value)
+
+
+@dataclass(frozen=True)
+class Limits:
+    """Vehicle geometry and the actuator limits of (3.5).
+
+    Parameters
+    ----------
+    wheelbase : float
+        Distance ``l`` between front and rear axle [m], ``> 0``.
+    v_max : float
+        Largest allowed ``|v|`` [m/s], ``> 0``.
+    beta_max : float
+        Largest allowed ``|beta|`` [rad], in ``(0, pi/2)``.
+    """
+
+    wheelbase: float = 0.25
+    v_max: float = 2.0
+    beta_max: float = 0.5
+
+    def __post_init__(self):
+        for name in ('wheelbase', 'v_max', 'beta_max'):
+            value = check_finite(name, getattr(self, name))
+            if value <= 0.0:
+                raise ValueError(f'{name} must be > 0, got {value}')
+        if self.beta_max >= math.pi / 2:
+            raise ValueError(f'beta_max must be < pi/2 = {math.pi / 2:.6f} rad, '
+                             f'got {self.beta_max}')
+
+
+def saturate(v, beta, limits):
+    """Clamp the inputs to ``|v| <= v_max``, ``|beta| <= beta_max``, Eq. (3.5).
+
+    Non-finite inputs become a stop (``v = 0``, ``beta = 0``): a robot is never
+    sent a NaN.
+    """
+    if not (math.isfinite(v) and math.isfinite(beta)):
+        return 0.0, 0.0
+    v = min(max(v, -limits.v_max), limits.v_max)              # Eq. (3.5) [m/s]
+    beta = min(max(beta, -limits.beta_max), limits.beta_max)  # Eq. (3.5) [rad]
+    return v, beta
+
+
+def yaw_rate(v, beta, wheelbase):
+    """Yaw rate ``theta_dot = v tan(beta) / l`` [rad/s], third row of Eq. (2.20)."""
+    return v * math.tan(beta) / wheelbase  # Eq. (2.20) [rad/s]
+
+
+def steering_from_yaw_rate(v, omega, wheelbase, beta_last=0.0, v_eps=1e-3):
+    """Invert Eq. (2.20): ``beta = atan(l * omega / v)`` [rad].
+
+    At ``|v| < v_eps`` the steering angle is not observable from ``omega``;
+    ``beta_last`` is kept.
+    """
+    if abs(v) < v_eps:
+        return beta_last
+    return math.atan(wheelbase * omega / v)
+
+
+def step(state, v, beta, dt, wheelbase):
+    """Integrate Eq. (2.20) exactly over ``dt`` with ``v`` and ``beta`` held.
+
+    With constant inputs the path is a straight line or a circular arc, so
+    the update is closed-form (no integration error).
+
+    Returns
+    -------
+    State
+        The state at ``state.t + dt``, with ``v`` and ``omega`` the applied
+        inputs.
+    """
+    omega = yaw_rate(v, beta, wheelbase)
+    dtheta = omega * dt
+    th = state.theta
+    if abs(dtheta) < 1e-9:
+        # straight line (second-order term keeps the tiny-curvature case exact)
+        x = state.x + v * dt * (math.cos(th) - 0.5 * dtheta * math.sin(th))
+        y = state.y + v * dt * (math.sin(th) + 0.5 * dtheta * math.cos(th))
+    else:
+        r = v / omega                                         # turning radius [m]
+        x = state.x + r * (math.sin(th + dtheta) - math.sin(th))
+        y = state.y - r * (math.cos(th + dtheta) - math.cos(th))
+    return State(state.t + dt, x, y, wrap(th + dtheta), v, omega)
+
+
+def formation_outputs(leader, follower):
+    """Separation-bearing outputs ``(rho, alpha, phi)`` of Eq. (3.1).
+
+    Parameters
+    ----------
+    leader, follower : State
+        Poses of leader and follower (any objects with ``x, y, theta``).
+
+    Returns
+    -------
+    rho : float
+        Distance between the rear-axle mid-points [m].
+    alpha : float
+        Bearing of the leader seen from the follower's heading [rad], wrapped.
+    phi : float
+        ``alpha + theta_F - theta_L + pi`` [rad], wrapped.
+    """
+    dx = leader.x - follower.x
+    dy = leader.y - follower.y
+    rho = math.hypot(dx, dy)                                        # Eq. (3.1) [m]
+    alpha = wrap(math.atan2(dy, dx) - follower.theta)               # Eq. (3.1) [rad]
+    phi = wrap(alpha + follower.theta - leader.theta + math.pi)     # Eq. (3.1) [rad]
+    return rho, alpha, phi
+
+
+def formation_rates(rho, alpha, phi, v_F, omega_F, v_L, omega_L):
+    """Formation kinematics ``(rho_dot, alpha_dot, phi_dot)`` of Eq. (3.2).
+
+    The steering terms ``v tan(beta) / l`` of (3.2) are written as the yaw
+    rates ``omega_F``, ``omega_L`` [rad/s] (Eq. (2.20)), which odometry
+    measures directly.
+    """
+    rho_dot = -v_F * math.cos(alpha) - v_L * math.cos(phi)        # Eq. (3.2) [m/s]
+    common = (v_F * math.sin(alpha) + v_L * math.sin(phi)) / rho  # [rad/s]
+    alpha_dot = common - omega_F                                  # Eq. (3.2) [rad/s]
+    phi_dot = common - omega_L                                    # Eq. (3.2) [rad/s]
+    return rho_dot, alpha_dot, phi_dot
