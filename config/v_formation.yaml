@@ -1,0 +1,72 @@
+# V-formation cascade of Figs. 3.12-3.15 (dissertation 3.7.1), PD law of
+# Fig. 3.15: leader at 1 m/s on a circle with beta_L = 0.05 rad, followers
+# merlin2/merlin3 at rho = 2 m, alpha = +-pi/4, sub-followers merlin4/merlin5
+# of merlin3 at rho = 3.5 m, alpha = +-pi/6, piecewise-constant delays of
+# 0.4-0.8 s on every link, Thm 3.5 gains for T = 0.8 s.
+#
+# This file is a ROS 2 params file for every node AND a scenario:
+#   merlin scenario config/v_formation.yaml            (all nodes, one per process)
+#   ros2 run merlin follower --ros-args --params-file config/v_formation.yaml -r __ns:=/merlin2
+# Copy it and edit it for your own robots.
+
+merlin_scenario:
+  ros__parameters:
+    description: "V-formation cascade, PD (3.19) with Thm 3.5 gains, delays 0.4-0.8 s (Fig. 3.15)"
+    duration: 60.0          # [s] of sim time
+    settle_time: 20.0       # [s] statistics (Table 3.1 form) start here
+    leader: merlin1
+    links: ["merlin1>merlin2", "merlin1>merlin3", "merlin3>merlin4", "merlin3>merlin5"]
+    delay_buffers: true     # one delay_buffer node per link
+
+/**:
+  ros__parameters:
+    wheelbase: 0.5          # [m] l (not given in the dissertation; set yours)
+    v_max: 2.0              # [m/s] Eq. (3.5)
+    beta_max: 0.5           # [rad] Eq. (3.5)
+    ts: 0.1                 # [s] sampling period Ts
+
+/**/sim:
+  ros__parameters:
+    robots: [merlin1, merlin2, merlin3, merlin4, merlin5]
+    merlin1: {initial_pose: [0.0, 0.0, 0.0]}      # [m, m, rad]
+    merlin2: {initial_pose: [-2.0, -1.0, 0.0]}
+    merlin3: {initial_pose: [-1.0, 2.0, 0.1]}
+    merlin4: {initial_pose: [-4.0, -0.5, 0.0]}
+    merlin5: {initial_pose: [-4.5, 3.5, 0.2]}
+    cmd_timeout: 0.5        # [s] stale commands stop a robot
+    lockstep: true
+
+/**/leader:
+  ros__parameters:
+    path: circle
+    v: 1.0                  # [m/s] v_L
+    beta: 0.05              # [rad] beta_L
+
+/**/follower:
+  ros__parameters:
+    mode: pd
+    k_rho: 0.6766764161830634     # 4 e^-2 / T, Thm 3.5, T = 0.8 s  [1/s]
+    k_alpha: 0.6766764161830634
+    d_rho: -0.1353352832366127    # -e^-2
+    d_alpha: -0.1353352832366127
+    delay_max: 0.8          # [s] T: the gains are checked against Eq. (3.23) for it
+    leader_timeout: 1.5     # [s]
+
+/merlin2/follower:
+  ros__parameters: {rho_d: 2.0, alpha_d: 0.7853981633974483}     # pi/4
+/merlin3/follower:
+  ros__parameters: {rho_d: 2.0, alpha_d: -0.7853981633974483}    # -pi/4
+/merlin4/follower:
+  ros__parameters: {rho_d: 3.5, alpha_d: 0.5235987755982988}     # pi/6
+/merlin5/follower:
+  ros__parameters: {rho_d: 3.5, alpha_d: -0.5235987755982988}    # -pi/6
+
+/**/delay_buffer:
+  ros__parameters:
+    delay_min: 0.4          # [s]
+    delay_max: 0.8          # [s]
+    hold_time: 2.0          # [s] each drawn delay is held this long
+/merlin2/delay_buffer: {ros__parameters: {seed: 2}}
+/merlin3/delay_buffer: {ros__parameters: {seed: 3}}
+/merlin4/delay_buffer: {ros__parameters: {seed: 4}}
+/merlin5/delay_buffer: {ros__parameters: {seed: 5}}

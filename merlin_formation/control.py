@@ -1,0 +1,247 @@
+"""Formation control laws (3.3)-(3.4), (3.11)-(3.12), (3.19) and the follower.
+
+A follower regulates the separation-bearing outputs ``(rho, alpha)`` of
+Eq. (3.1) to ``(rho_d, alpha_d)`` by input-output feedback linearization.
+Under a communication delay ``T`` it compares the delayed leader state with
+its *own* state at the same stamp, Eq. (3.10), so that the delay does not
+leave a steady-state error.
+
+Modes
+-----
+``uncompensated``
+    Current follower state against the delayed leader, Eq. (3.9), with the
+    P law.  Reproduces the steady-state error of Fig. 3.13.
+``p``
+    Delay-compensated outputs (3.10) with the P law (3.11).
+``pd``
+    Delay-compensated outputs (3.10) with the PD law (3.19); the derivative
+    ``rho_dot(t - T)``, ``alpha_dot(t - T)`` is taken from the delayed
+    signal through the formation kinematics (3.2) at the delayed states.
+"""
+import math
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+from merlin_formation.history import StateHistory
+from merlin_formation.model import (Limits, check_finite, formation_outputs,
+                                    formation_rates, saturate, wrap, yaw_rate)
+
+MODES = ('uncompensated', 'p', 'pd')
+
+
+def p_law(y_d, y_delayed, k):
+    """P-type linear closed loop, Eq. (3.11): ``y_dot = k (y_d - y(t - T))``."""
+    return k * (y_d - y_delayed)  # Eq. (3.11)
+
+
+def pd_law(y_d, y_delayed, y_dot_delayed, k, d):
+    """PD-type closed loop, Eq. (3.19): ``y_dot = k (y_d - y(t-T)) + d y_dot(t-T)``."""
+    return k * (y_d - y_delayed) + d * y_dot_delayed  # Eq. (3.19)
+
+
+def cos_corrected(alpha, eps):
+    """``cos(alpha)``, kept at least ``eps`` away from zero (remark (b) of 3.3.2)."""
+    c = math.cos(alpha)
+    if abs(c) < eps:
+        return math.copysign(eps, c) if c != 0.0 else eps  # 3.3.2 remark (b)
+    return c
+
+
+def _away_from_zero(x, eps):
+    if abs(x) < eps:
+        return math.copysign(eps, x) if x != 0.0 else eps
+    return x
+
+
+def io_linearization(rho_dot, alpha_dot, rho, alpha, phi, v_L, wheelbase, eps=1e-3):
+    """Follower inputs ``(v_F, beta_F)`` realising ``(rho_dot, alpha_dot)``, Eq. (3.4)/(3.12).
+
+    Parameters
+    ----------
+    rho_dot, alpha_dot : float
+        Desired output rates from (3.3), (3.11) or (3.19) [m/s], [rad/s].
+    rho, alpha, phi : float
+        Outputs (3.1), (3.9) or (3.10) [m], [rad], [rad]; ``rho > 0``.
+    v_L : float
+        Leader speed (delayed in (3.12)) [m/s].
+    wheelbase : float
+        ``l`` [m].
+    eps : float
+        Floor for ``|cos(alpha)|`` (remark (b) of 3.3.2) and for the
+        denominator ``rho_dot + v_L cos(phi)`` (which vanishes with ``v_F``).
+
+    Returns
+    -------
+    v_F : float  [m/s]
+    beta_F : float  [rad], before the limits (3.5).
+    """
+    ca = cos_corrected(alpha, eps)
+    den = _away_from_zero(rho_dot + v_L * math.cos(phi), eps)   # [m/s]
+    v_F = -den / ca                                              # Eq. (3.4)/(3.12) [m/s]
+    beta_F = math.atan(wheelbase * (math.sin(alpha) / rho       # Eq. (3.4)/(3.12) [rad]
+                                    + alpha_dot * ca / den
+                                    - v_L * math.sin(phi) * ca / (rho * den)))
+    return v_F, beta_F
+
+
+@dataclass(frozen=True)
+class Gains:
+    """Gains of the laws (3.11)/(3.19): ``k`` [1/s], ``d`` [-] per channel."""
+
+    k_rho: float
+    k_alpha: float
+    d_rho: float = 0.0
+    d_alpha: float = 0.0
+
+
+class Command(NamedTuple):
+    """One control step's result.
+
+    ``status`` is ``'ok'`` or why the robot is stopped: ``'no_own_state'``,
+    ``'no_leader'``, ``'stale'`` (leader older than leader_timeout),
+    ``'no_history'`` (own state at the leader stamp not stored),
+    ``'too_close'`` (``rho < rho_min``).
+    """
+
+    t: float
+    v: float              # [m/s] after (3.5)
+    beta: float           # [rad] after (3.5)
+    omega: float          # [rad/s] = v tan(beta) / l
+    status: str
+    rho: float = math.nan     # outputs used by the law [m]
+    alpha: float = math.nan   # [rad]
+    phi: float = math.nan     # [rad]
+    delay: float = math.nan   # measured delay t - t_L [s] (rule 4)
+    saturated: bool = False
+
+
+@dataclass
+class FollowerConfig:
+    """Everything a follower needs; validated once, on construction."""
+
+    rho_d: float
+    alpha_d: float
+    gains: Gains
+    mode: str = 'pd'
+    limits: Limits = field(default_factory=Limits)
+    delay_max: float = 0.8        # [s] bound the gains are certified for
+    leader_timeout: float = 1.5   # [s] older leader data stops the robot
+    rho_min: float = 0.3          # [m] closer than this stops the robot
+    eps: float = 1e-3
+
+    def __post_init__(self):
+        errors = validate_follower(self)
+        if errors:
+            raise ValueError('; '.join(errors))
+
+
+def validate_follower(cfg):
+    """Return a list of error strings (empty = valid), each naming value and bound."""
+    errors = []
+    for name in ('rho_d', 'alpha_d', 'delay_max', 'leader_timeout', 'rho_min', 'eps'):
+        try:
+            check_finite(name, getattr(cfg, name))
+        except ValueError as exc:
+            errors.append(str(exc))
+    if errors:
+        return errors
+    if cfg.mode not in MODES:
+        errors.append(f"mode = '{cfg.mode}' is not one of {', '.join(MODES)}")
+    if cfg.rho_d <= cfg.rho_min:
+        errors.append(f'rho_d = {cfg.rho_d} m must be > rho_min = {cfg.rho_min} m')
+    if not -math.pi / 2 < cfg.alpha_d < math.pi / 2:
+        errors.append(f'alpha_d = {cfg.alpha_d} rad must lie in (-pi/2, pi/2) '
+                      '(Sec. 3.3.2: the leader is ahead of the follower)')
+    if cfg.delay_max < 0.0:
+        errors.append(f'delay_max = {cfg.delay_max} s must be >= 0')
+    if cfg.leader_timeout <= cfg.delay_max:
+        errors.append(f'leader_timeout = {cfg.leader_timeout} s must be > delay_max = '
+                      f'{cfg.delay_max} s, or every delayed message would count as stale')
+    if cfg.rho_min <= 0.0:
+        errors.append(f'rho_min = {cfg.rho_min} m must be > 0')
+    if not 0.0 < cfg.eps < 0.5:
+        errors.append(f'eps = {cfg.eps} must lie in (0, 0.5)')
+    return errors
+
+
+class Follower:
+    """Delay-compensating follower: history, rules 2-4 of 3.7, and the law.
+
+    Feed it the leader's messages with :meth:`on_leader` and its own
+    odometry with :meth:`on_own`; :meth:`command` returns the saturated
+    inputs for the current step.  Counters in :attr:`counts` account for
+    every message not used.
+    """
+
+    def __init__(self, cfg):
+        self.cfg = cfg
+        self.history = StateHistory(cfg.leader_timeout + 1.0)
+        self.leader = None
+        self.counts = {'leader_received': 0, 'leader_dropped_old': 0,
+                       'own_received': 0, 'own_dropped_old': 0,
+                       'steps': 0, 'stopped_steps': 0, 'saturated_steps': 0,
+                       'over_delay_max': 0}
+
+    def on_leader(self, state):
+        """Accept the leader message if it is the newest so far (rules 2 and 3)."""
+        self.counts['leader_received'] += 1
+        if self.leader is not None and state.t <= self.leader.t:
+            self.counts['leader_dropped_old'] += 1  # rule 2
+            return False
+        self.leader = state  # rule 3: keep the newest packet
+        return True
+
+    def on_own(self, state):
+        self.counts['own_received'] += 1
+        if not self.history.append(state):
+            self.counts['own_dropped_old'] += 1
+            return False
+        return True
+
+    def _stop(self, now, status, **kw):
+        self.counts['stopped_steps'] += 1
+        return Command(now, 0.0, 0.0, 0.0, status, **kw)
+
+    def command(self, now=None):
+        """Inputs for the step at ``now`` [s] (default: newest own stamp)."""
+        cfg = self.cfg
+        self.counts['steps'] += 1
+        own = self.history.newest
+        if own is None:
+            return self._stop(math.nan if now is None else now, 'no_own_state')
+        now = own.t if now is None else now
+        lead = self.leader
+        if lead is None:
+            return self._stop(now, 'no_leader')
+        delay = now - lead.t                                  # rule 4 [s]
+        if delay > cfg.leader_timeout:
+            return self._stop(now, 'stale', delay=delay)
+        if delay > cfg.delay_max + 1e-9:
+            self.counts['over_delay_max'] += 1
+        if cfg.mode == 'uncompensated':
+            me = own                                          # Eq. (3.9)
+        else:
+            me = self.history.at(lead.t, max_extrapolation=0.5 * cfg.leader_timeout)
+            if me is None:
+                return self._stop(now, 'no_history', delay=delay)
+        rho, alpha, phi = formation_outputs(lead, me)         # Eq. (3.9)/(3.10)
+        if rho < cfg.rho_min:
+            return self._stop(now, 'too_close', rho=rho, alpha=alpha, phi=phi, delay=delay)
+        g = cfg.gains
+        e_alpha = wrap(cfg.alpha_d - alpha)
+        if cfg.mode == 'pd':
+            rho_dot_d, alpha_dot_d, _ = formation_rates(rho, alpha, phi, me.v, me.omega,
+                                                        lead.v, lead.omega)  # Eq. (3.2) at t-T
+            rho_dot = pd_law(cfg.rho_d, rho, rho_dot_d, g.k_rho, g.d_rho)          # Eq. (3.19)
+            alpha_dot = g.k_alpha * e_alpha + g.d_alpha * alpha_dot_d              # Eq. (3.19)
+        else:
+            rho_dot = p_law(cfg.rho_d, rho, g.k_rho)                                # Eq. (3.11)
+            alpha_dot = g.k_alpha * e_alpha                                         # Eq. (3.11)
+        v_raw, beta_raw = io_linearization(rho_dot, alpha_dot, rho, alpha, phi, lead.v,
+                                           cfg.limits.wheelbase, cfg.eps)           # Eq. (3.12)
+        v, beta = saturate(v_raw, beta_raw, cfg.limits)                             # Eq. (3.5)
+        sat = (v != v_raw) or (beta != beta_raw)
+        if sat:
+            self.counts['saturated_steps'] += 1
+        return Command(now, v, beta, yaw_rate(v, beta, cfg.limits.wheelbase), 'ok',
+                       rho, alpha, phi, delay, sat)

@@ -1,0 +1,102 @@
+"""Offline simulator: a leader and a tree of followers, no ROS, deterministic.
+
+Every step of ``Ts``: each robot's odometry is measured (with optional
+seeded noise); each link's :class:`~merlin_formation.delay.DelayLine`
+receives the leader's measurement and releases what is due (rules 1-4 of
+3.7); each follower runs the same :class:`~merlin_formation.control.Follower`
+the ``follower`` node runs; the leader follows its path; all robots are
+integrated exactly with (2.20) under the limits (3.5).  The same scenario
+file drives this simulator and the ROS nodes.
+"""
+import math
+from dataclasses import dataclass
+from typing import Dict
+
+import numpy as np
+
+from merlin_formation.control import Follower
+from merlin_formation.delay import DelayLine
+from merlin_formation.model import State, formation_outputs, saturate, step
+from merlin_formation.scenario import order
+from merlin_formation.summary import summarize
+
+
+@dataclass
+class Result:
+    """Time series of one run (all arrays have one row per step)."""
+
+    t: np.ndarray                       # [s]
+    states: Dict[str, np.ndarray]       # robot -> (K, 5): x, y, theta, v, omega
+    rho: Dict[str, np.ndarray]          # follower -> true rho (3.1) [m]
+    alpha: Dict[str, np.ndarray]        # follower -> true alpha (3.1) [rad]
+    delay: Dict[str, np.ndarray]        # follower -> measured delay (rule 4) [s]
+    status: Dict[str, list]             # follower -> Command.status per step
+    counts: Dict[str, dict]             # follower -> Follower counts + link counts
+
+    def summary(self, scn, settle_time=None):
+        settle = scn.settle_time if settle_time is None else settle_time
+        return {'followers': {f: summarize(self.t, self.rho[f], self.alpha[f], settle,
+                                           scn.followers[f].rho_d, scn.followers[f].alpha_d)
+                              for f in order(scn)},
+                'settle_time': settle, 'duration': float(self.t[-1]) if len(self.t) else 0.0}
+
+
+def truth(states_leader, states_follower):
+    """True outputs (3.1) at equal times from two ``(K, >=3)`` state arrays."""
+    rho, alpha = [], []
+    for lq, fq in zip(states_leader, states_follower):
+        r, a, _ = formation_outputs(State(0, *lq[:3]), State(0, *fq[:3]))
+        rho.append(r)
+        alpha.append(a)
+    return np.array(rho), np.array(alpha)
+
+
+def simulate(scn, duration=None):
+    """Run scenario ``scn`` for ``duration`` [s] of sim time (default: its own)."""
+    duration = scn.duration if duration is None else duration
+    ts, lim = scn.ts, scn.limits
+    steps = int(round(duration / ts)) + 1
+    rng = np.random.default_rng([scn.noise_seed, 7])
+    sig_xy, sig_th = scn.noise
+    true = {r: State(0.0, *scn.initial[r]) for r in scn.robots}
+    followers = {f: Follower(scn.followers[f]) for f in order(scn)}
+    lines = {lk.follower: DelayLine(lk.delay) for lk in scn.links if lk.delay is not None}
+    links = {lk.follower: lk.leader for lk in scn.links}
+    log = {r: np.zeros((steps, 5)) for r in scn.robots}
+    delay = {f: np.full(steps, np.nan) for f in followers}
+    status = {f: [] for f in followers}
+    t_arr = np.arange(steps) * ts
+    for k in range(steps):
+        t = k * ts
+        meas = {}
+        for r in scn.robots:
+            s = true[r]._replace(t=t)
+            log[r][k] = (s.x, s.y, s.theta, s.v, s.omega)
+            if sig_xy or sig_th:
+                n = rng.normal(size=3)
+                s = s._replace(x=s.x + sig_xy * n[0], y=s.y + sig_xy * n[1],
+                               theta=s.theta + sig_th * n[2])
+            meas[r] = s
+        inputs = {scn.leader: scn.leader_path.inputs(t)}
+        for f, fol in followers.items():
+            if f in lines:
+                lines[f].push(t, meas[links[f]])
+                for m in lines[f].pop_due(t):
+                    fol.on_leader(m)
+            else:
+                fol.on_leader(meas[links[f]])
+            fol.on_own(meas[f])
+            cmd = fol.command()
+            inputs[f] = (cmd.v, cmd.beta)
+            delay[f][k] = cmd.delay
+            status[f].append(cmd.status)
+        for r in scn.robots:
+            v, beta = saturate(*inputs.get(r, (0.0, 0.0)), lim)   # Eq. (3.5)
+            true[r] = step(true[r]._replace(t=t), v, beta, ts, lim.wheelbase)  # Eq. (2.20)
+    rho, alpha, counts = {}, {}, {}
+    for f, fol in followers.items():
+        rho[f], alpha[f] = truth(log[links[f]], log[f])
+        counts[f] = dict(fol.counts)
+        if f in lines:
+            counts[f].update({f'link_{k}': v for k, v in lines[f].counts.items()})
+    return Result(t_arr, log, rho, alpha, delay, status, counts)

@@ -1,0 +1,198 @@
+"""Parameter tables and pure validators for the formation nodes.
+
+Each node declares exactly the parameters listed here (with description,
+unit and range), and turns their values into a validated library object
+with the converter below.  The scenario runner uses the same converters on
+the YAML file, so a bad value is refused with the same message before any
+process starts, and the defaults live in one place.
+"""
+import math
+from dataclasses import dataclass
+from typing import Any, Optional, Tuple
+
+from merlin_formation.control import MODES, FollowerConfig, Gains
+from merlin_formation.delay import DelayConfig
+from merlin_formation.model import Limits
+from merlin_formation.paths import PATHS, LeaderPath
+
+
+@dataclass(frozen=True)
+class Param:
+    name: str
+    default: Any
+    description: str
+    unit: Optional[str] = None
+    low: Optional[float] = None
+    high: Optional[float] = None
+    choices: Optional[Tuple[str, ...]] = None
+
+
+_L = Limits()
+LIMITS = (
+    Param('wheelbase', _L.wheelbase, 'distance l between front and rear axle', 'm', 0.01, 10.0),
+    Param('v_max', _L.v_max, 'speed limit |v| <= v_max of Eq. (3.5)', 'm/s', 0.0, 50.0),
+    Param('beta_max', _L.beta_max, 'steering limit |beta| <= beta_max of Eq. (3.5)', 'rad',
+          0.0, math.pi / 2),
+)
+
+_F = FollowerConfig(rho_d=2.0, alpha_d=0.0, gains=Gains(0.6767, 0.6767, -0.1353, -0.1353))
+FOLLOWER = LIMITS + (
+    Param('rho_d', _F.rho_d, 'desired separation rho_d', 'm', 0.0, 100.0),
+    Param('alpha_d', _F.alpha_d, 'desired bearing alpha_d of the leader', 'rad',
+          -math.pi / 2, math.pi / 2),
+    Param('mode', _F.mode, 'control law: uncompensated (3.9), p (3.11) or pd (3.19)',
+          choices=MODES),
+    Param('k_rho', _F.gains.k_rho, 'proportional gain k_rho', '1/s', 0.0, 100.0),
+    Param('k_alpha', _F.gains.k_alpha, 'proportional gain k_alpha', '1/s', 0.0, 100.0),
+    Param('d_rho', _F.gains.d_rho, 'derivative gain d_rho (pd mode)', None, -1.0, 1.0),
+    Param('d_alpha', _F.gains.d_alpha, 'derivative gain d_alpha (pd mode)', None, -1.0, 1.0),
+    Param('delay_max', _F.delay_max, 'delay bound T the gains must be stable for', 's',
+          0.0, 10.0),
+    Param('leader_timeout', _F.leader_timeout, 'leader data older than this stops the robot',
+          's', 0.0, 60.0),
+    Param('rho_min', _F.rho_min, 'closer than this to the leader stops the robot', 'm',
+          0.0, 100.0),
+    Param('own_timeout', 0.5, 'own odometry older than this (node clock) stops the robot',
+          's', 0.0, 60.0),
+)
+
+_D = DelayConfig()
+DELAY_BUFFER = (
+    Param('delay_min', _D.delay_min, 'smallest drawn delay', 's', 0.0, 60.0),
+    Param('delay_max', _D.delay_max, 'largest drawn delay (rounded up to N*ts, rule 1)', 's',
+          0.0, 60.0),
+    Param('hold_time', _D.hold_time, 'how long one drawn delay is held', 's', 0.0, 3600.0),
+    Param('ts', _D.ts, 'sampling period Ts of rule 1', 's', 0.0, 10.0),
+    Param('loss', _D.loss, 'probability of dropping a message', None, 0.0, 1.0),
+    Param('seed', _D.seed, 'random seed of the delay and loss draws', None, 0, 2 ** 31 - 1),
+    Param('max_pending', _D.max_pending, 'messages held at most; more are dropped and counted',
+          None, 1, 10 ** 7),
+)
+
+_P = LeaderPath()
+LEADER = LIMITS + (
+    Param('path', _P.kind, 'predefined path', choices=PATHS + ('teleop',)),
+    Param('v', _P.v, 'leader speed v_L', 'm/s', -50.0, 50.0),
+    Param('beta', _P.beta, 'leader steering beta_L while turning', 'rad',
+          -math.pi / 2, math.pi / 2),
+    Param('t_start', _P.t_start, 'stand still until this time', 's', 0.0, 1e6),
+    Param('t_straight', _P.t_straight, 'first straight of straight_turn_straight', 's',
+          0.0, 1e6),
+    Param('turn_angle', _P.turn_angle, 'heading change of the turn', 'rad', -100.0, 100.0),
+    Param('teleop_timeout', 0.5, 'teleop commands older than this are replaced by a stop',
+          's', 0.0, 60.0),
+)
+
+SIM = LIMITS + (
+    Param('robots', ['merlin1'], 'robot names; each has <name>.initial_pose [x, y, theta]'),
+    Param('ts', 0.1, 'integration and odometry period Ts', 's', 0.001, 10.0),
+    Param('cmd_timeout', 0.5, 'a robot whose command is older than this stops', 's',
+          0.0, 60.0),
+    Param('lockstep', True, 'advance only when every robot has answered the last odometry'),
+    Param('lockstep_timeout', 2.0, 'wall time to wait for the answers before stepping anyway',
+          's', 0.0, 60.0),
+    Param('rate', 0.0, 'sim seconds per wall second; 0 = as fast as lockstep allows', None,
+          0.0, 1000.0),
+    Param('publish_clock', True, 'publish /clock (run other nodes with use_sim_time)'),
+    Param('noise_xy', 0.0, 'std of the odometry position noise', 'm', 0.0, 10.0),
+    Param('noise_theta', 0.0, 'std of the odometry heading noise', 'rad', 0.0, 3.2),
+    Param('seed', 0, 'seed of the odometry noise', None, 0, 2 ** 31 - 1),
+    Param('duration', 0.0, 'stop publishing after this sim time; 0 = run forever', 's',
+          0.0, 1e7),
+)
+
+MONITOR = (
+    Param('robots', ['merlin1'], 'robot names whose odom topics are watched'),
+    Param('links', [''], 'formation links as "leader>follower"'),
+    Param('settle_time', 20.0, 'statistics start after this time', 's', 0.0, 1e7),
+    Param('summary_file', '', 'write the JSON summary here at exit (empty = no file)'),
+    Param('period', 1.0, 'table print period (wall clock)', 's', 0.0, 3600.0),
+)
+
+
+def defaults(table):
+    return {p.name: p.default for p in table}
+
+
+def _merged(table, values):
+    out = defaults(table)
+    out.update({k: v for k, v in values.items() if k in out})
+    return out
+
+
+def check_ranges(table, values):
+    """Errors for values outside the declared ranges/choices (names the bound)."""
+    errors = []
+    by_name = {p.name: p for p in table}
+    for name, value in values.items():
+        p = by_name.get(name)
+        if p is None:
+            continue
+        if p.choices is not None and value not in p.choices:
+            errors.append(f"{name} = '{value}' is not one of {', '.join(p.choices)}")
+        elif isinstance(value, bool) or isinstance(p.default, (bool, str, list)):
+            continue
+        elif not isinstance(value, (int, float)) or not math.isfinite(value):
+            errors.append(f'{name} = {value!r} must be a finite number')
+        elif p.low is not None and not p.low <= value <= p.high:
+            errors.append(f'{name} = {value} is outside [{p.low}, {p.high}] {p.unit or ""}'.rstrip())
+    return errors
+
+
+def _build(table, values, factory):
+    merged = _merged(table, values)
+    errors = check_ranges(table, merged)
+    if errors:
+        raise ValueError('; '.join(errors))
+    return factory(merged)
+
+
+def limits_from(values):
+    return _build(LIMITS, values, lambda m: Limits(float(m['wheelbase']), float(m['v_max']),
+                                                  float(m['beta_max'])))
+
+
+def follower_config(values):
+    """Validated :class:`FollowerConfig` from parameter values (raises ``ValueError``)."""
+    def make(m):
+        return FollowerConfig(
+            rho_d=float(m['rho_d']), alpha_d=float(m['alpha_d']),
+            gains=Gains(float(m['k_rho']), float(m['k_alpha']),
+                        float(m['d_rho']), float(m['d_alpha'])),
+            mode=m['mode'], limits=limits_from(m), delay_max=float(m['delay_max']),
+            leader_timeout=float(m['leader_timeout']), rho_min=float(m['rho_min']))
+    return _build(FOLLOWER, values, make)
+
+
+def delay_config(values):
+    """Validated :class:`DelayConfig` from parameter values (raises ``ValueError``)."""
+    return _build(DELAY_BUFFER, values, lambda m: DelayConfig(
+        float(m['delay_min']), float(m['delay_max']), float(m['hold_time']), float(m['ts']),
+        float(m['loss']), int(m['seed']), int(m['max_pending'])))
+
+
+def leader_path(values):
+    """Validated :class:`LeaderPath` (``None`` for teleop) from parameter values."""
+    def make(m):
+        if m['path'] == 'teleop':
+            limits_from(m)
+            return None
+        return LeaderPath(m['path'], float(m['v']), float(m['beta']), float(m['t_start']),
+                          float(m['t_straight']), float(m['turn_angle']), float(m['wheelbase']))
+    return _build(LEADER, values, make)
+
+
+def gain_errors(cfg):
+    """Thm 3.1/3.2 checks of a follower's gains for its ``delay_max``.
+
+    Returns ``(errors, warnings, checks)``: errors name the value and the
+    bound of Eq. (3.15)/(3.23); warnings flag stable but oscillatory gains.
+    """
+    from merlin_formation.gains import check_gain
+    g = cfg.gains
+    pd = cfg.mode == 'pd'
+    checks = [check_gain('rho', g.k_rho, g.d_rho if pd else 0.0, cfg.delay_max),
+              check_gain('alpha', g.k_alpha, g.d_alpha if pd else 0.0, cfg.delay_max)]
+    errors = [c.message for c in checks if not c.stable]
+    warnings = [c.message for c in checks if c.stable and c.oscillatory]
+    return errors, warnings, checks

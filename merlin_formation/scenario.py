@@ -1,0 +1,302 @@
+"""Scenario files: one YAML that is both a ROS 2 params file and a scenario.
+
+A scenario file is an ordinary ``--params-file`` for every node (keys like
+``/**/follower`` or ``/merlin2/follower`` with ``ros__parameters``) plus a
+``merlin_scenario`` entry, which no node is named after, that says which
+robots exist, who follows whom, how long to run and when the formation has
+settled.  From it this module derives, without ROS or ``launch``:
+
+* the validated library configs (:func:`load`), used by the offline simulator
+  and to refuse bad files before any process starts, and
+* the node list (:func:`node_specs`), used by the ``scenario`` runner and by
+  ``launch/scenario.launch.py`` alike.
+"""
+import fnmatch
+import os
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Dict, List, Optional, Tuple
+
+import yaml
+
+from merlin_formation import params as P
+from merlin_formation.control import FollowerConfig
+from merlin_formation.delay import DelayConfig
+from merlin_formation.model import Limits
+from merlin_formation.paths import LeaderPath
+
+META = 'merlin_scenario'
+
+
+class ScenarioError(ValueError):
+    """A scenario file is unusable; the message names the file, key and bound."""
+
+
+def config_dir():
+    """Where the shipped scenario files live (ROS share dir, venv share dir or source)."""
+    candidates = []
+    try:
+        from ament_index_python.packages import get_package_share_directory
+        candidates.append(Path(get_package_share_directory('merlin')) / 'config')
+    except Exception:  # noqa: BLE001 - not a ROS install, or merlin not in the index
+        pass
+    candidates.append(Path(sys.prefix) / 'share' / 'merlin' / 'config')
+    candidates.append(Path(__file__).resolve().parent.parent / 'config')
+    for c in candidates:
+        if c.is_dir() and any(c.glob('*.yaml')):
+            return c
+    return candidates[-1]
+
+
+def list_scenarios():
+    """``{name: description}`` of the shipped scenario files."""
+    out = {}
+    for f in sorted(config_dir().glob('*.yaml')):
+        try:
+            doc = yaml.safe_load(f.read_text())
+        except yaml.YAMLError:
+            continue
+        if isinstance(doc, dict) and META in doc:
+            out[f.stem] = (doc[META].get('ros__parameters') or {}).get('description', '')
+    return out
+
+
+def resolve(name_or_path):
+    """Path of a scenario given by shipped name (``v_formation``) or file path."""
+    p = Path(name_or_path)
+    if p.suffix in ('.yaml', '.yml') or os.sep in str(name_or_path):
+        if not p.is_file():
+            raise ScenarioError(f'scenario file {name_or_path} does not exist')
+        return p.resolve()
+    f = config_dir() / f'{name_or_path}.yaml'
+    if not f.is_file():
+        names = ', '.join(list_scenarios()) or 'none found'
+        raise ScenarioError(f"no scenario named '{name_or_path}' (shipped: {names})")
+    return f
+
+
+def _key_matches(key, fqn):
+    """rcl's node-name matching for params-file keys (``/**``, ``/*``, exact)."""
+    key = key if key.startswith('/') else '/' + key
+    if key == fqn:
+        return True
+    if '*' not in key:
+        return False
+    if key == '/**':
+        return True
+    if key.startswith('/**/'):
+        tail = key[4:]
+        return fnmatch.fnmatchcase(fqn.rsplit('/', 1)[-1], tail) or \
+            fnmatch.fnmatchcase(fqn, '/*/' + tail) or fnmatch.fnmatchcase(fqn, '/' + tail)
+    return fnmatch.fnmatchcase(fqn, key) and fqn.count('/') == key.count('/')
+
+
+def _flatten(d, prefix=''):
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(_flatten(v, f'{prefix}{k}.'))
+        else:
+            out[f'{prefix}{k}'] = v
+    return out
+
+
+def node_params(doc, fqn):
+    """Parameters a node with fully qualified name ``fqn`` gets from ``doc`` (file order)."""
+    out = {}
+    for key, body in doc.items():
+        if key == META or not isinstance(body, dict):
+            continue
+        if _key_matches(str(key), fqn):
+            out.update(_flatten(body.get('ros__parameters') or {}))
+    return out
+
+
+@dataclass
+class Link:
+    leader: str
+    follower: str
+    delay: Optional[DelayConfig]  # None: the follower hears the leader directly
+
+
+@dataclass
+class Scenario:
+    name: str
+    path: Path
+    description: str
+    duration: float                 # [s] of sim time
+    settle_time: float              # [s] statistics start here
+    ts: float                       # [s]
+    robots: List[str]
+    initial: Dict[str, Tuple[float, float, float]]
+    leader: str
+    leader_path: LeaderPath
+    links: List[Link]
+    followers: Dict[str, FollowerConfig]
+    limits: Limits                  # the simulated robots' geometry and (3.5)
+    noise: Tuple[float, float] = (0.0, 0.0)
+    noise_seed: int = 0
+    cmd_timeout: float = 0.5
+    doc: dict = field(default_factory=dict, repr=False)
+
+    def link_of(self, follower):
+        return next(lk for lk in self.links if lk.follower == follower)
+
+
+def _num(meta, key, default, fname, low=0.0):
+    v = meta.get(key, default)
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not v >= low:
+        raise ScenarioError(f'{fname}: {META}.{key} = {v!r} must be a number >= {low}')
+    return float(v)
+
+
+def load(name_or_path):
+    """Read, merge and validate a scenario; raise :class:`ScenarioError` naming the problem."""
+    path = resolve(name_or_path)
+    fname = path.name
+    try:
+        doc = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        raise ScenarioError(f'{fname}: not valid YAML: {exc}') from None
+    if not isinstance(doc, dict) or META not in doc:
+        raise ScenarioError(f'{fname}: no {META} entry; see config/v_formation.yaml')
+    meta = doc[META].get('ros__parameters') or {}
+    try:
+        sim = node_params(doc, '/sim')
+        robots = list(sim.get('robots') or [])
+        if not robots:
+            raise ScenarioError(f'{fname}: /**/sim: robots is empty')
+        ts = float(sim.get('ts', 0.1))
+        initial = {}
+        for r in robots:
+            pose = sim.get(f'{r}.initial_pose', [0.0, 0.0, 0.0])
+            if len(pose) != 3:
+                raise ScenarioError(f'{fname}: {r}.initial_pose = {pose} must be [x, y, theta]')
+            initial[r] = tuple(float(c) for c in pose)
+        leader = meta.get('leader', robots[0])
+        if leader not in robots:
+            raise ScenarioError(f"{fname}: leader '{leader}' is not in sim robots {robots}")
+        path_cfg = P.leader_path(node_params(doc, f'/{leader}/leader'))
+        links, followers = [], {}
+        buffers = bool(meta.get('delay_buffers', True))
+        for text in meta.get('links') or []:
+            lead, _, fol = str(text).partition('>')
+            lead, fol = lead.strip(), fol.strip()
+            for r in (lead, fol):
+                if r not in robots:
+                    raise ScenarioError(f"{fname}: link '{text}': robot '{r}' is not in {robots}")
+            if fol in followers:
+                raise ScenarioError(f"{fname}: robot '{fol}' has two leaders")
+            try:
+                followers[fol] = P.follower_config(node_params(doc, f'/{fol}/follower'))
+                delay = P.delay_config(node_params(doc, f'/{fol}/delay_buffer')) if buffers else None
+            except ValueError as exc:
+                raise ScenarioError(f'{fname}: {fol}: {exc}') from None
+            links.append(Link(lead, fol, delay))
+        limits = P.limits_from(sim)
+        _check_tree(fname, leader, links)
+        return Scenario(
+            name=path.stem, path=path, description=str(meta.get('description', '')),
+            duration=_num(meta, 'duration', 60.0, fname, low=ts),
+            settle_time=_num(meta, 'settle_time', 20.0, fname),
+            ts=ts, robots=robots, initial=initial, leader=leader, leader_path=path_cfg,
+            links=links, followers=followers, limits=limits,
+            noise=(float(sim.get('noise_xy', 0.0)), float(sim.get('noise_theta', 0.0))),
+            noise_seed=int(sim.get('seed', 0)), cmd_timeout=float(sim.get('cmd_timeout', 0.5)),
+            doc=doc)
+    except ScenarioError:
+        raise
+    except (ValueError, TypeError) as exc:
+        raise ScenarioError(f'{fname}: {exc}') from None
+
+
+def _check_tree(fname, root, links):
+    parent = {lk.follower: lk.leader for lk in links}
+    if root in parent:
+        raise ScenarioError(f"{fname}: the leader '{root}' cannot also be a follower")
+    for f in parent:
+        seen, r = set(), f
+        while r in parent:
+            if r in seen:
+                raise ScenarioError(f"{fname}: links form a cycle through '{f}'")
+            seen.add(r)
+            r = parent[r]
+        if r != root:
+            raise ScenarioError(f"{fname}: '{f}' is not connected to the leader '{root}'")
+
+
+def order(scn):
+    """Followers ordered so that every leader comes before its followers."""
+    done, out = {scn.leader}, []
+    pending = [lk.follower for lk in scn.links]
+    while pending:
+        for f in list(pending):
+            if scn.link_of(f).leader in done:
+                out.append(f)
+                done.add(f)
+                pending.remove(f)
+    return out
+
+
+@dataclass(frozen=True)
+class NodeSpec:
+    """One process to start: ``ros2 run merlin <executable>`` with these arguments."""
+
+    executable: str
+    name: str
+    namespace: str
+    remappings: Tuple[Tuple[str, str], ...] = ()
+    parameters: Tuple[Tuple[str, object], ...] = ()
+
+    def ros_args(self, params_file, use_sim_time=True):
+        args = ['--ros-args', '-r', f'__node:={self.name}']
+        if self.namespace:
+            args += ['-r', f'__ns:={self.namespace}']
+        args += ['--params-file', str(params_file)]
+        for src, dst in self.remappings:
+            args += ['-r', f'{src}:={dst}']
+        params = list(self.parameters)
+        if use_sim_time:
+            params.append(('use_sim_time', True))
+        for k, v in params:
+            args += ['-p', f'{k}:={_param_text(v)}']
+        return args
+
+
+def _param_text(v):
+    if isinstance(v, bool):
+        return 'true' if v else 'false'
+    if isinstance(v, (list, tuple)):
+        return '[' + ','.join(_param_text(x) for x in v) + ']'
+    if isinstance(v, str):
+        return f"'{v}'" if v == '' else v
+    return repr(v)
+
+
+def node_specs(scn, summary_file=None, sim_overrides=()):
+    """Every node of the scenario, each to run in its own process.
+
+    The same list feeds the ``scenario`` runner and the launch file.
+    """
+    specs = [NodeSpec('sim', 'sim', '', parameters=(('duration', scn.duration),)
+                      + tuple(sim_overrides))]
+    specs.append(NodeSpec('leader', 'leader', f'/{scn.leader}'))
+    for f in order(scn):
+        lk = scn.link_of(f)
+        if lk.delay is not None:
+            specs.append(NodeSpec('delay_buffer', 'delay_buffer', f'/{f}',
+                                  remappings=(('input', f'/{lk.leader}/odom'),
+                                              ('output', f'/{f}/leader/odom'))))
+            src = f'/{f}/leader/odom'
+        else:
+            src = f'/{lk.leader}/odom'
+        specs.append(NodeSpec('follower', 'follower', f'/{f}',
+                              remappings=(('leader/odom', src),) if lk.delay is None else ()))
+    mon = [('robots', list(scn.robots)),
+           ('links', [f'{lk.leader}>{lk.follower}' for lk in scn.links]),
+           ('settle_time', scn.settle_time)]
+    if summary_file:
+        mon.append(('summary_file', str(summary_file)))
+    specs.append(NodeSpec('monitor', 'monitor', '', parameters=tuple(mon)))
+    return specs
