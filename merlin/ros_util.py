@@ -126,3 +126,56 @@ def fill_cmd(msg, t, v, omega, frame_id='base_link'):
     msg.twist.linear.x = float(v)
     msg.twist.angular.z = float(omega)
     return msg
+
+
+def declare_table(node, table):
+    """Declare every :class:`merlin_formation.params.Param` of ``table``; return the values."""
+    for p in table:
+        declare(node, p.name, p.default, p.description, p.unit, p.low, p.high, p.choices)
+    return params_dict(node, [p.name for p in table])
+
+
+def updated(node, table, changes):
+    """Current values of ``table``'s parameters with the pending ``changes`` applied."""
+    values = params_dict(node, [p.name for p in table])
+    values.update({c.name: c.value for c in changes if c.name in values})
+    return values
+
+
+def diag_status(name, level, message, values, hardware_id=''):
+    """A ``diagnostic_msgs/DiagnosticStatus`` with ``values`` as key/value strings.
+
+    Floats are written with ``repr`` so that readers get full precision back.
+    """
+    from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+    st = DiagnosticStatus()
+    st.level = level
+    st.name = name
+    st.message = message
+    st.hardware_id = hardware_id
+    st.values = [KeyValue(key=str(k), value=(repr(float(v)) if isinstance(v, float) else str(v)))
+                 for k, v in values.items()]
+    return st
+
+
+def diag_array(t, statuses):
+    from diagnostic_msgs.msg import DiagnosticArray
+    msg = DiagnosticArray()
+    sec_to_stamp(t, msg.header.stamp)
+    msg.status = list(statuses)
+    return msg
+
+
+def diag_values(status):
+    """``{key: value}`` of a DiagnosticStatus, numbers parsed back to float."""
+    out = {}
+    for kv in status.values:
+        try:
+            out[kv.key] = float(kv.value)
+        except ValueError:
+            out[kv.key] = kv.value
+    return out
+
+
+def now_sec(node):
+    return node.get_clock().now().nanoseconds * 1e-9

@@ -121,6 +121,11 @@ class DelayLine:
     def __len__(self):
         return len(self._heap)
 
+    def reconfigure(self, cfg):
+        """Use ``cfg`` for new messages; pending messages and counts are kept."""
+        self.cfg = cfg
+        self.delay = PiecewiseConstantDelay(cfg)
+
     def push(self, t, payload):
         """Queue ``payload`` stamped ``t`` [s]; return its release time or ``None`` if lost."""
         self.counts['received'] += 1

@@ -105,6 +105,17 @@ def optimal_pd(T):
     return 4.0 * math.exp(-2.0) / T, -math.exp(-2.0), -2.0 / T  # Thm 3.5
 
 
+def p_rightmost_root(k, T):
+    """Rightmost root of ``s + k e^{-sT} = 0`` (3.14): ``W_0(-kT) / T`` [1/s], imag >= 0.
+
+    The principal branch of the Lambert W function gives the rightmost root
+    of the retarded equation (3.14) for ``k > 0``, ``T > 0``.
+    """
+    from scipy.special import lambertw
+    s = complex(lambertw(-k * T, 0)) / T  # Eq. (3.14)
+    return complex(s.real, abs(s.imag))
+
+
 @dataclass(frozen=True)
 class GainCheck:
     """Verdict on one gain pair for the delay bound ``T``."""
@@ -148,8 +159,11 @@ def check_gain(name, k, d, T):
                          f'{kn} = {k} with delay_max = {T} s gives {kn}*T = {k * T:.6g}, '
                          f'outside the stability region {kn}*T < {bound:.6g} (Eq. {eq}); '
                          f'use {kn} < {bound / T:.6g}')
-    from merlin_formation.stability import rightmost_root  # lazy: scipy import
-    root = rightmost_root(k, d, T)
+    if d == 0.0:
+        root = p_rightmost_root(k, T)
+    else:
+        from merlin_formation.stability import rightmost_root  # lazy: scipy import
+        root = rightmost_root(k, d, T)
     osc = abs(root.imag) > 1e-9
     msg = (f'{kn} = {k}, {dn} = {d}, delay_max = {T} s: stable, margin {m:.1%} '
            f'to {kn}*T < {bound:.6g}; rightmost root {root.real:.4g}{root.imag:+.4g}j 1/s')

@@ -99,6 +99,10 @@ SIM = LIMITS + (
     Param('seed', 0, 'seed of the odometry noise', None, 0, 2 ** 31 - 1),
     Param('duration', 0.0, 'stop publishing after this sim time; 0 = run forever', 's',
           0.0, 1e7),
+    Param('expect_subscribers', [0], 'per robot: odom subscribers to wait for before the '
+          'clock starts (0 = at least one)'),
+    Param('start_timeout', 30.0, 'start anyway after this wall time without full discovery',
+          's', 0.0, 3600.0),
 )
 
 MONITOR = (

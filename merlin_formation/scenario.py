@@ -250,6 +250,8 @@ class NodeSpec:
     parameters: Tuple[Tuple[str, object], ...] = ()
 
     def ros_args(self, params_file, use_sim_time=True):
+        """``--ros-args ...`` for this node; the simulator itself never uses sim time."""
+        use_sim_time = use_sim_time and self.executable != 'sim'
         args = ['--ros-args', '-r', f'__node:={self.name}']
         if self.namespace:
             args += ['-r', f'__ns:={self.namespace}']
@@ -274,29 +276,37 @@ def _param_text(v):
     return repr(v)
 
 
-def node_specs(scn, summary_file=None, sim_overrides=()):
+def node_specs(scn, summary_file=None, sim_overrides=(), extra_subscribers=0):
     """Every node of the scenario, each to run in its own process.
 
-    The same list feeds the ``scenario`` runner and the launch file.
+    The same list feeds the ``scenario`` runner and the launch file.  The
+    simulator is told how many subscribers each ``odom`` topic will have
+    (own controller, delay buffers or direct followers, the monitor and
+    ``extra_subscribers`` such as a recorder), so that it starts the clock
+    only when every node is listening.
     """
-    specs = [NodeSpec('sim', 'sim', '', parameters=(('duration', scn.duration),)
-                      + tuple(sim_overrides))]
-    specs.append(NodeSpec('leader', 'leader', f'/{scn.leader}'))
+    expect = {r: 1 for r in scn.robots}          # the monitor
+    expect[scn.leader] += 1                      # the leader node
+    specs = [NodeSpec('leader', 'leader', f'/{scn.leader}')]
     for f in order(scn):
         lk = scn.link_of(f)
+        expect[f] += 1                           # its follower node
+        expect[lk.leader] += 1                   # its delay buffer, or the follower itself
         if lk.delay is not None:
             specs.append(NodeSpec('delay_buffer', 'delay_buffer', f'/{f}',
                                   remappings=(('input', f'/{lk.leader}/odom'),
                                               ('output', f'/{f}/leader/odom'))))
-            src = f'/{f}/leader/odom'
+            specs.append(NodeSpec('follower', 'follower', f'/{f}'))
         else:
-            src = f'/{lk.leader}/odom'
-        specs.append(NodeSpec('follower', 'follower', f'/{f}',
-                              remappings=(('leader/odom', src),) if lk.delay is None else ()))
+            specs.append(NodeSpec('follower', 'follower', f'/{f}',
+                                  remappings=(('leader/odom', f'/{lk.leader}/odom'),)))
     mon = [('robots', list(scn.robots)),
            ('links', [f'{lk.leader}>{lk.follower}' for lk in scn.links]),
            ('settle_time', scn.settle_time)]
     if summary_file:
         mon.append(('summary_file', str(summary_file)))
     specs.append(NodeSpec('monitor', 'monitor', '', parameters=tuple(mon)))
-    return specs
+    sim_params = (('duration', scn.duration),
+                  ('expect_subscribers', [expect[r] + extra_subscribers for r in scn.robots]))
+    sim = NodeSpec('sim', 'sim', '', parameters=sim_params + tuple(sim_overrides))
+    return [sim] + specs

@@ -1,0 +1,243 @@
+"""``scenario``: run a whole formation scenario, every node in its own process.
+
+    merlin scenario v_formation            # venv (ros2 run merlin scenario v_formation on ROS)
+    merlin scenario --list
+    merlin scenario my_robots.yaml --json
+    merlin scenario v_formation --offline  # the same scenario in the offline simulator
+
+It starts ``sim``, ``leader``, one ``delay_buffer`` per link, one
+``follower`` per robot and ``monitor``, each as a separate process (as on
+robots) with the scenario file as their ``--params-file``; shows progress;
+records every topic to an MCAP bag; and at the end prints each follower's
+mean +- std of rho and alpha after the settling time (Table 3.1's form),
+writes a plot of the paths and of rho and alpha over time, and with
+``--json`` prints the summary as one JSON object (lengths in m, angles in
+rad).
+"""
+import argparse
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from merlin_formation import scenario as S
+from merlin_formation.params import gain_errors
+from merlin_formation.summary import format_table
+
+
+def parse_args(argv):
+    ap = argparse.ArgumentParser(prog='merlin scenario', description=__doc__.split('\n\n')[0],
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument('scenario', nargs='?', help='shipped scenario name or a YAML file')
+    ap.add_argument('--list', action='store_true', help='list the shipped scenarios')
+    ap.add_argument('--json', action='store_true', help='print the summary as JSON on stdout')
+    ap.add_argument('--out', help='output directory (default: runs/<scenario>-<time>)')
+    ap.add_argument('--duration', type=float, help='override the duration [s of sim time]')
+    ap.add_argument('--rate', type=float, default=0.0,
+                    help='sim seconds per wall second; 0 = as fast as lockstep allows (default)')
+    ap.add_argument('--offline', action='store_true',
+                    help='run the offline simulator instead of ROS nodes')
+    ap.add_argument('--no-record', action='store_true', help='do not write the MCAP bag')
+    ap.add_argument('--no-plot', action='store_true', help='do not write the plot')
+    ap.add_argument('--quiet', action='store_true', help='no progress lines')
+    ap.add_argument('--timeout', type=float, default=600.0,
+                    help='give up after this many wall seconds (default 600)')
+    return ap.parse_args(argv)
+
+
+def check(scn):
+    """Refuse a scenario whose followers' gains are outside their stability region."""
+    errors = []
+    for f, cfg in scn.followers.items():
+        errs, _, _ = gain_errors(cfg)
+        errors += [f'{f}: {e}' for e in errs]
+    if errors:
+        raise S.ScenarioError(f'{scn.path.name}: ' + '; '.join(errors))
+
+
+def log(quiet, text):
+    if not quiet:
+        sys.stderr.write(text + '\n')
+        sys.stderr.flush()
+
+
+def default_out(name):
+    return Path('runs') / f'{name}-{time.strftime("%Y%m%d-%H%M%S")}'
+
+
+def run_offline(scn, args, out):
+    from merlin_formation.offline import simulate
+    res = simulate(scn, args.duration)
+    summary = res.summary(scn)
+    summary['counts'] = res.counts
+    if not args.no_plot:
+        from merlin_formation.plots import plot_formation
+        paths = {r: (res.states[r][:, 0], res.states[r][:, 1]) for r in scn.robots}
+        series = {f: (res.t, res.rho[f], res.alpha[f]) for f in res.rho}
+        summary['plot'] = str(plot_formation(out / 'formation.png', f'{scn.name} (offline)',
+                                             paths, series, _desired(scn), scn.settle_time))
+    return summary
+
+
+def _desired(scn):
+    return {f: (c.rho_d, c.alpha_d) for f, c in scn.followers.items()}
+
+
+class Processes:
+    """The scenario's node processes; all are stopped on exit, whatever happens."""
+
+    def __init__(self, out):
+        self.out = out
+        self.procs = []
+
+    def start(self, spec, params_file):
+        cmd = [sys.executable, '-m', 'merlin', spec.executable] + spec.ros_args(params_file)
+        label = (spec.namespace.strip('/') + '_' if spec.namespace else '') + spec.name
+        logf = open(self.out / 'logs' / f'{label}.log', 'w')
+        p = subprocess.Popen(cmd, stdout=logf, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                             start_new_session=True)
+        self.procs.append((label, p, logf))
+        return p
+
+    def dead(self):
+        return [(label, p.returncode) for label, p, _ in self.procs if p.poll() is not None]
+
+    def stop(self, grace=10.0):
+        for _, p, _ in self.procs:
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+        end = time.monotonic() + grace
+        for _, p, logf in self.procs:
+            try:
+                p.wait(max(0.1, end - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+            logf.close()
+
+    def tail(self, label, n=15):
+        text = (self.out / 'logs' / f'{label}.log').read_text(errors='replace')
+        return '\n'.join(text.splitlines()[-n:])
+
+
+def run_ros(scn, args, out):
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+
+    from merlin_formation.recorder import Recorder
+
+    duration = scn.duration if args.duration is None else args.duration
+    scn.duration = duration
+    summary_file = out / 'summary.json'
+    record = not args.no_record
+    specs = S.node_specs(scn, summary_file=summary_file,
+                         sim_overrides=(('rate', float(args.rate)),),
+                         extra_subscribers=1 if record else 0)
+    rclpy.init(args=[])
+    procs = Processes(out)
+    rec = None
+    try:
+        rec = Recorder(scn, out / 'bag' if record else None)
+        ex = SingleThreadedExecutor()
+        ex.add_node(rec)
+        for spec in specs:
+            procs.start(spec, scn.path)
+        log(args.quiet, f'[scenario] {scn.name}: {len(specs)} processes, logs in {out / "logs"}')
+        t_wall0 = time.monotonic()
+        last = 0.0
+        while rec.t < duration - 1e-6:
+            ex.spin_once(timeout_sec=0.1)
+            dead = procs.dead()
+            if dead:
+                label, code = dead[0]
+                raise RuntimeError(f'process {label} exited with code {code}:\n'
+                                   + procs.tail(label))
+            now = time.monotonic()
+            if now - t_wall0 > args.timeout:
+                raise RuntimeError(f'timed out after {args.timeout} s wall at t = {rec.t:.2f} s')
+            if now - last >= 1.0:
+                last = now
+                rtf = rec.real_time_factor()
+                log(args.quiet, f'[scenario] t = {rec.t:6.1f} / {duration:g} s'
+                    + (f'  ({rtf:.1f}x real time)' if rtf else '  (waiting for discovery)'))
+        rtf = rec.real_time_factor()
+        wall = rec.wall_elapsed()
+    finally:
+        procs.stop()
+        if rec is not None:
+            rec.close()
+            rec.destroy_node()
+        rclpy.try_shutdown()
+    if not summary_file.is_file():
+        raise RuntimeError('the monitor wrote no summary:\n' + procs.tail('monitor'))
+    summary = json.loads(summary_file.read_text())
+    summary['real_time_factor'] = rtf
+    summary['wall_time'] = wall
+    summary['recorded'] = rec.counts() if record else {}
+    if record:
+        summary['bag'] = str(out / 'bag')
+        if not args.no_plot:
+            from merlin_formation.plots import plot_formation
+            from merlin_formation.record import formation_series, read_odometry
+            odom = read_odometry(out / 'bag', scn.robots)
+            series = formation_series(odom, [(lk.leader, lk.follower) for lk in scn.links])
+            paths = {r: (a[:, 1], a[:, 2]) for r, a in odom.items()}
+            summary['plot'] = str(plot_formation(out / 'formation.png', scn.name, paths, series,
+                                                 _desired(scn), scn.settle_time))
+    return summary
+
+
+def main(args=None):
+    argv = list(sys.argv if args is None else args)[1:]
+    # ros2 run may append --ros-args; the runner takes none itself
+    if '--ros-args' in argv:
+        argv = argv[:argv.index('--ros-args')]
+    a = parse_args(argv)
+    if a.list:
+        for name, desc in S.list_scenarios().items():
+            print(f'{name:<20} {desc}')
+        print(f'\n(from {S.config_dir()})')
+        return 0
+    if not a.scenario:
+        sys.stderr.write('merlin scenario: give a scenario name or file (see --list)\n')
+        return 2
+    try:
+        scn = S.load(a.scenario)
+        if a.duration is not None and not a.duration > scn.ts:
+            raise S.ScenarioError(f'--duration {a.duration} must be > ts = {scn.ts} s')
+        check(scn)
+    except S.ScenarioError as exc:
+        sys.stderr.write(f'merlin scenario: {exc}\n')
+        return 2
+    out = Path(a.out) if a.out else default_out(scn.name)
+    (out / 'logs').mkdir(parents=True, exist_ok=True)
+    os.environ.setdefault('ROS_LOG_DIR', str((out / 'logs' / 'ros').resolve()))
+    try:
+        summary = run_offline(scn, a, out) if a.offline else run_ros(scn, a, out)
+    except RuntimeError as exc:
+        sys.stderr.write(f'merlin scenario: {exc}\n')
+        return 1
+    except KeyboardInterrupt:
+        sys.stderr.write('merlin scenario: interrupted\n')
+        return 130
+    summary['scenario'] = scn.name
+    summary['out'] = str(out)
+    (out / 'summary.json').write_text(json.dumps(summary, indent=2))
+    if a.json:
+        print(json.dumps(summary))
+    else:
+        print(format_table(summary['followers'], summary['settle_time']))
+        if summary.get('real_time_factor'):
+            print(f'real-time factor {summary["real_time_factor"]:.1f}x '
+                  f'({summary["wall_time"]:.1f} s wall)')
+        for key in ('plot', 'bag'):
+            if key in summary:
+                print(f'{key}: {summary[key]}')
+    return 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
