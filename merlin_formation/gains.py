@@ -111,9 +111,23 @@ def p_rightmost_root(k, T):
     The principal branch of the Lambert W function gives the rightmost root
     of the retarded equation (3.14) for ``k > 0``, ``T > 0``.
     """
-    from scipy.special import lambertw
-    s = complex(lambertw(-k * T, 0)) / T  # Eq. (3.14)
+    s = lambertw0(-k * T) / T  # Eq. (3.14)
     return complex(s.real, abs(s.imag))
+
+
+def lambertw0(z):
+    """Principal branch ``W_0(z)`` for real ``z >= -1/e``, also at the branch point.
+
+    ``scipy.special.lambertw`` returns NaN at ``z = -1/e`` exactly (Thm 3.4's
+    optimum ``kT = 1/e``); there the branch-point series
+    ``W = -1 + p - p^2/3 + 11 p^3/72``, ``p = sqrt(2 (e z + 1))`` is used.
+    """
+    from scipy.special import lambertw
+    q = E * z + 1.0
+    if abs(q) < 1e-10:
+        p = math.sqrt(2.0 * max(q, 0.0))
+        return complex(-1.0 + p - p * p / 3.0 + 11.0 * p ** 3 / 72.0, 0.0)
+    return complex(lambertw(z, 0))
 
 
 @dataclass(frozen=True)

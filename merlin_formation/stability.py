@@ -1,0 +1,1021 @@
+"""Characteristic roots, stability charts, optimal gains and internal dynamics (Sections 3.4-3.6).
+
+This is the toolkit behind ``merlin tune``.  The follower's start-up check
+(:func:`merlin_formation.gains.check_gain`) calls :func:`rightmost_root`; the
+closed-form regions (3.15)/(3.23) and the optimal gains of Thm 3.4/3.5 live
+in :mod:`merlin_formation.gains` and are reused here.
+
+Symbols follow Chapter 3 of the dissertation:
+
+* ``k`` [1/s] proportional gain, ``d`` [-] derivative gain, ``T`` [s] delay;
+* ``h(s) = s + k e^{-sT} - d s e^{-sT}`` (3.21), roots ``s`` [1/s];
+* ``g_{k,d}(z) = z + k e^{-z} - d z e^{-z}`` (3.22) is the normalized form:
+  ``z = sT`` and ``k -> kT``; functions with a ``kT`` argument work in
+  these normalized units;
+* ``Psi(a) = d a - a e^a`` (Definition 3.1).  Multiplying (3.22) by ``e^z``
+  gives ``g_{k,d}(z) = e^{-z} (kT - Psi(z))``, so the roots of (3.22) are
+  exactly the solutions of ``Psi(z) = kT`` with ``Psi`` continued to complex
+  ``z``; every root finder below works on that form.
+
+For ``d != 0`` the equation is neutral: its roots include a chain whose real
+parts tend to ``ln|d| / T`` (:func:`chain_abscissa`).  Taking moduli in
+``z e^z = d z - kT`` gives, for every root ``z = a + ib``, the identity
+``|z|^2 (e^{2a} - d^2) = kT (kT - 2 d a)``: roots right of ``ln|d|`` are
+confined to a box that the argument-principle counts use.
+
+Inputs are checked once where they enter (the public functions); the
+private ``_`` functions trust them.
+"""
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import optimize
+from scipy.integrate import cumulative_simpson
+from scipy.special import lambertw
+
+from merlin_formation import gains
+from merlin_formation.model import check_finite
+
+#: Relative tolerance (in units of the parameters) within which a point is
+#: taken to *be* a degenerate point (Lambert-W branch point, Lemma 3.2
+#: double root, Thm 3.5 triple root).  A double root moves by
+#: ``sqrt(perturbation)``, so a point one rounding error away from it has
+#: roots 1e-8 away: the closed form at the degenerate point is the honest
+#: answer for inputs that were meant to be on it.
+SNAP = 32.0 * np.finfo(float).eps
+
+#: Number of Lambert-W branches used to seed the complex roots.
+N_BRANCHES = 12
+
+_E2 = math.exp(-2.0)
+
+
+# --------------------------------------------------------------------------
+# input checks (once, where data enters)
+# --------------------------------------------------------------------------
+
+def _check_kdT(k, d, T, positive_T=False):
+    k = check_finite('k', k)
+    d = check_finite('d', d)
+    T = check_finite('T', T)
+    if not -1.0 < d < 1.0:
+        raise ValueError(f'd must satisfy -1 < d < 1 (Eq. 3.23), got {d}')
+    if T < 0.0 or (positive_T and T == 0.0):
+        bound = '> 0' if positive_T else '>= 0'
+        raise ValueError(f'delay T must be {bound} s, got {T}')
+    return k, d, T
+
+
+def _check_d(d):
+    d = check_finite('d', d)
+    if not -1.0 < d < 1.0:
+        raise ValueError(f'd must satisfy -1 < d < 1 (Eq. 3.23), got {d}')
+    return d
+
+
+def _check_T(T):
+    T = check_finite('T', T)
+    if T <= 0.0:
+        raise ValueError(f'delay T must be > 0 s, got {T}')
+    return T
+
+
+# --------------------------------------------------------------------------
+# quasi-polynomials and curves
+# --------------------------------------------------------------------------
+
+def h(s, k, d, T):
+    """Characteristic quasi-polynomial of the PD loop (3.20).
+
+    ``h_{T,k,d}(s) = s + k e^{-sT} - d s e^{-sT}``, Eq. (3.21).
+
+    Parameters
+    ----------
+    s : complex or array_like
+        Laplace variable [1/s].
+    k, d, T : float
+        Gain [1/s], derivative gain [-], delay [s].
+    """
+    s = np.asarray(s, dtype=complex)
+    e = np.exp(-s * T)
+    return s + k * e - d * s * e  # Eq. (3.21)
+
+
+def g(z, kT, d):
+    """Normalized characteristic function ``g_{k,d}(z) = z + k e^{-z} - d z e^{-z}``, Eq. (3.22).
+
+    ``kT`` is the normalized gain (the ``k`` of (3.22)).  ``g(Ts) = T h(s)``.
+    """
+    z = np.asarray(z, dtype=complex)
+    return z + (kT - d * z) * np.exp(-z)  # Eq. (3.22)
+
+
+def psi(a, d):
+    """Curve Psi of Definition 3.1: ``k(a) = d a - a e^a`` (normalized ``kT``).
+
+    A real ``a`` is a root of (3.22) exactly when ``kT = Psi(a)``; for complex
+    ``a`` the same holds (see the module docstring).
+    """
+    a = np.asarray(a)
+    return d * a - a * np.exp(a)  # Definition 3.1
+
+
+def _dpsi(z, d):
+    return d - (1.0 + z) * np.exp(z)  # d Psi / dz
+
+
+def chain_abscissa(d, T=1.0):
+    """``ln|d| / T`` [1/s]: the real part the neutral root chain tends to.
+
+    For large ``|s|``, (3.21) reduces to ``e^{sT} = d``; ``-inf`` for ``d == 0``
+    (retarded case, no chain).
+    """
+    d = check_finite('d', d)
+    T = _check_T(T)
+    return -math.inf if d == 0.0 else math.log(abs(d)) / T
+
+
+def phi_curve(d, b_max=4.0 * math.pi, a_range=(-6.0, 1.0), n_b=400, n_a=500):
+    """Points of the curve Phi of Definition 3.1 (roots with ``b != 0``).
+
+    For each ``b`` on a grid in ``(0, b_max]``, Eq. (3.29)
+    ``0 = d b - e^a b cos(b) - e^a a sin(b)`` is solved for every ``a`` in
+    ``a_range`` (bracketed on a grid, refined with :func:`scipy.optimize.brentq`),
+    and ``k`` follows from Eq. (3.28) ``k = d a + e^a b sin(b) - e^a a cos(b)``.
+
+    Returns
+    -------
+    k, a, b : ndarray
+        Normalized gain ``kT``, real part ``a`` and imaginary part ``b`` of a
+        root ``a + ib`` of (3.22) for ``(kT, d)``; sorted by ``b``.
+    """
+    d = _check_d(d)
+    b = np.linspace(b_max / n_b, b_max, n_b)
+    a = np.linspace(a_range[0], a_range[1], n_a)
+
+    def f29(aa, bb):
+        return d * bb - np.exp(aa) * (bb * np.cos(bb) + aa * np.sin(bb))  # Eq. (3.29)
+
+    F = f29(a[:, None], b[None, :])
+    ks, as_, bs = [], [], []
+    for j, bj in enumerate(b):
+        col = F[:, j]
+        for i in np.nonzero(np.signbit(col[:-1]) != np.signbit(col[1:]))[0]:
+            ai = optimize.brentq(f29, a[i], a[i + 1], args=(bj,), xtol=1e-13)
+            ks.append(d * ai + math.exp(ai) * (bj * math.sin(bj) - ai * math.cos(bj)))  # Eq. (3.28)
+            as_.append(ai)
+            bs.append(bj)
+    return np.array(ks), np.array(as_), np.array(bs)
+
+
+# --------------------------------------------------------------------------
+# real roots: Psi(a) = kT on the monotone pieces of Psi
+# --------------------------------------------------------------------------
+
+def _critical_points(d):
+    """Real ``a`` with ``Psi'(a) = 0``, i.e. ``(1 + a) e^a = d`` (also Eq. 3.34).
+
+    ``a = W_j(d e) - 1``.  Returns ``(points, inflection)``; ``inflection`` is
+    True at ``d = -e^-2`` where the two merge at ``a = -2``.
+    """
+    x = d * math.e
+    if d > 0.0:
+        return [lambertw(x, 0).real - 1.0], False
+    if d == 0.0:
+        return [-1.0], False
+    if abs(d / _E2 + 1.0) <= SNAP:
+        return [-2.0], True                  # branch point of W: double critical point
+    if x < -math.exp(-1.0):
+        return [], False
+    return [lambertw(x, -1).real - 1.0, lambertw(x, 0).real - 1.0], False
+
+
+def _real_roots(kap, d):
+    """Real roots of (3.22) as ``[(a, multiplicity)]``, solving ``Psi(a) = kT``."""
+    crit, inflection = _critical_points(d)
+    roots = []
+    for c in crit:
+        dev = kap - psi(c, d)
+        if abs(dev) <= SNAP * max(1.0, abs(kap)):
+            roots.append((c, 3 if inflection else 2))
+    if roots:
+        snapped = roots[0][0]
+    else:
+        snapped = None
+    breaks = [] if inflection else list(crit)
+    edges = [-math.inf] + breaks + [math.inf]
+
+    def f(a):
+        return psi(a, d) - kap
+
+    for lo, hi in zip(edges[:-1], edges[1:]):
+        lo_f = lo if math.isfinite(lo) else (hi if math.isfinite(hi) else 0.0) - 1.0
+        hi_f = hi if math.isfinite(hi) else (lo if math.isfinite(lo) else 0.0) + 1.0
+        step = 1.0
+        while not math.isfinite(lo) and f(lo_f) * f(hi_f) > 0.0 and step < 1e4:
+            lo_f -= step
+            step *= 2.0
+        step = 1.0
+        while not math.isfinite(hi) and f(lo_f) * f(hi_f) > 0.0 and step < 1e3:
+            hi_f += step
+            step *= 2.0
+        flo, fhi = f(lo_f), f(hi_f)
+        if flo == 0.0:
+            r = lo_f
+        elif fhi == 0.0:
+            r = hi_f
+        elif flo * fhi < 0.0:
+            r = optimize.brentq(f, lo_f, hi_f, xtol=1e-15, rtol=4 * np.finfo(float).eps)
+        else:
+            continue
+        if snapped is not None and abs(r - snapped) < 1e-6:
+            continue                         # the same (multiple) root
+        if all(abs(r - q) > 1e-12 for q, _ in roots):
+            roots.append((r, 1))
+    return roots
+
+
+# --------------------------------------------------------------------------
+# all dominant roots, normalized
+# --------------------------------------------------------------------------
+
+def _newton(z, kap, d, iters=8):
+    """Newton on ``F(z) = Psi(z) - kT`` (same roots as (3.22))."""
+    with np.errstate(all='ignore'):
+        for _ in range(iters):
+            ez = np.exp(z)
+            z = z - (d * z - z * ez - kap) / (d - (1.0 + z) * ez)
+    return z
+
+
+def _residual(z, kap, d):
+    """``|Psi(z) - kT|`` relative to the size of its terms."""
+    with np.errstate(all='ignore'):
+        zez = z * np.exp(z)
+        return np.abs(d * z - zez - kap) / (abs(kap) + np.abs(d * z) + np.abs(zez) + 1e-300)
+
+
+def _complex_seeds(kap, d, crit):
+    """Starting points near the merging real roots at the critical points of Psi."""
+    seeds = []
+    for c, inflection in crit:
+        dev = kap - psi(c, d)
+        if inflection:                                   # Psi''(-2) = 0, Psi'''(-2) = -e^-2
+            w = complex(6.0 * dev / -_E2) ** (1.0 / 3.0) * np.exp(2j * np.pi * np.arange(3) / 3)
+        else:
+            w = np.sqrt(2.0 * dev / (-(2.0 + c) * math.exp(c)) + 0j) * np.array([1, -1])
+        seeds.extend(c + w)
+    return np.asarray(seeds, complex)
+
+
+def _roots_normalized(kap, d, n_branches=N_BRANCHES):
+    """Dominant roots of (3.22) with ``Im >= 0``: ``(roots, multiplicities)``, rightmost first.
+
+    ``d = 0``: Lambert W, ``z = W_n(-kT)`` (3.14).  ``d != 0``: the branch
+    iteration ``z <- W_n(d z - kT)`` (from ``z e^z = d z - kT``) seeded with
+    the ``d = 0`` roots, the real roots from the monotone pieces of ``Psi``,
+    and seeds at merging roots; everything is polished by Newton and kept
+    only when its residual is small.
+    """
+    n = np.arange(-1, n_branches)
+    if kap == 0.0:
+        roots = [(0j, 1)]
+        if d != 0.0:
+            arg = math.pi if d < 0.0 else 2.0 * math.pi
+            roots += [(complex(math.log(abs(d)), arg + 2.0 * math.pi * j), 1) for j in range(n_branches)]
+        return _sort_roots(roots)
+    if d == 0.0:
+        if abs(math.e * kap - 1.0) <= SNAP:               # branch point: double root -1
+            base = [(-1.0 + 0j, 2)]
+            n = n[n >= 1]
+        else:
+            base = []
+        z = lambertw(-kap, n)                            # Eq. (3.14), normalized
+        z = _newton(z, kap, 0.0, iters=2)
+        ok = np.isfinite(z) & (_residual(z, kap, 0.0) < 1e-10)
+        return _sort_roots(base + [(complex(zz), 1) for zz in z[ok]])
+    # neutral case
+    z = lambertw(-kap + 0j, n)
+    with np.errstate(all='ignore'):
+        for _ in range(60):
+            z_new = lambertw(d * z - kap, n)
+            done = np.nanmax(np.abs(z_new - z)) < 1e-6
+            z = z_new
+            if done:
+                break
+    crit_pts, inflection = _critical_points(d)
+    seeds = _complex_seeds(kap, d, [(c, inflection) for c in crit_pts])
+    z = _newton(np.concatenate([z, seeds]), kap, d)
+    ok = np.isfinite(z) & (_residual(z, kap, d) < 1e-10)
+    real = _real_roots(kap, d)
+    cands = [(complex(a, 0.0), m) for a, m in real]
+    for zz in z[ok]:
+        zz = complex(zz.real, abs(zz.imag))
+        if abs(zz.imag) < 1e-9 * (1.0 + abs(zz)):
+            continue                                     # real roots come from Psi exactly
+        cands.append((zz, 1))
+    return _sort_roots(cands)
+
+
+def _sort_roots(cands):
+    """Deduplicate and sort rightmost first; ties in the real part: smaller imag first."""
+    out = []
+    for z, m in sorted(cands, key=lambda c: (-c[1], abs(c[0].imag))):
+        z = complex(z.real, abs(z.imag))
+        if all(abs(z - q) > 1e-8 * (1.0 + abs(z)) for q, _ in out):
+            out.append((z, m))
+    out.sort(key=lambda c: (-round(c[0].real, 12), c[0].imag))
+    return [z for z, _ in out], [m for _, m in out]
+
+
+def _rightmost_normalized(kap, d):
+    """``(z, attained, multiplicity)``: rightmost root of (3.22), or the chain supremum."""
+    roots, mult = _roots_normalized(kap, d)
+    best, m = roots[0], mult[0]
+    if d != 0.0:
+        L = math.log(abs(d))
+        if best.real < L - 1e-12 * max(1.0, abs(L)):
+            return complex(L, math.pi if d < 0.0 else 2.0 * math.pi), False, 0
+    return best, True, m
+
+
+# --------------------------------------------------------------------------
+# public root API
+# --------------------------------------------------------------------------
+
+def rightmost_root(k, d, T):
+    """Rightmost characteristic root of ``h(s) = s + k e^{-sT} - d s e^{-sT}`` (3.21).
+
+    Parameters
+    ----------
+    k : float
+        Proportional gain [1/s] (any real; ``k <= 0`` is unstable, Thm 3.2).
+    d : float
+        Derivative gain [-], ``|d| < 1``.
+    T : float
+        Delay [s], ``>= 0``.
+
+    Returns
+    -------
+    complex
+        The root ``s`` [1/s] with the largest real part, ``imag >= 0``.
+
+        * ``d == 0``: ``s = W_0(-kT) / T`` (Lambert W, (3.14)); at the branch
+          point ``kT = e^-1`` the double root ``-1/T`` exactly.
+        * ``d != 0`` (neutral): the real parts of a chain of roots tend to
+          ``ln|d| / T``, so the supremum of the real parts is
+          ``max(ln|d|/T, largest isolated root)``.  If an isolated root
+          attains it, that root is returned (the real one when several share
+          the real part, e.g. the Lemma 3.2 points); otherwise
+          ``complex(ln|d|/T, pi/T)`` -- the supremum, with the imaginary
+          part of the first member of the chain ``e^{sT} ~ d < 0``
+          (this case occurs only for ``d < 0``, ``kT < 2 d ln|d|``).
+        * ``T == 0``: ``-k / (1 - d)``.
+
+    Notes
+    -----
+    Fast (well under 1 ms, see ``bench/bench_stability.py``): closed form for
+    ``d == 0``; for ``d != 0``, Lambert-W branch iteration plus Newton and an
+    exact real-root bracket of ``Psi(a) = kT``.  The argument-principle check
+    that no root lies further right is :func:`verify_rightmost`.
+    """
+    k, d, T = _check_kdT(k, d, T)
+    if T == 0.0:
+        return complex(-k / (1.0 - d), 0.0)
+    z, _, _ = _rightmost_normalized(k * T, d)
+    return complex(z.real / T, z.imag / T)
+
+
+def dominant_roots(k, d, T, count=6):
+    """The ``count`` rightmost isolated roots of (3.21) [1/s], ``imag >= 0``, rightmost first.
+
+    Conjugates are not listed.  For ``d != 0`` the chain of roots beyond
+    these tends to ``ln|d|/T`` (:func:`chain_abscissa`).
+    """
+    k, d, T = _check_kdT(k, d, T, positive_T=True)
+    roots, _ = _roots_normalized(k * T, d, n_branches=max(N_BRANCHES, count + 2))
+    return np.array(roots[:count]) / T
+
+
+# --------------------------------------------------------------------------
+# argument-principle counts
+# --------------------------------------------------------------------------
+
+def _root_box(kap, d, sigma):
+    """``(X, Y)``: every root of (3.22) with ``Re z >= sigma`` has ``Re z < X``, ``|Im z| < Y``.
+
+    From ``|z|^2 (e^{2a} - d^2) = kT (kT - 2 d a)`` for a root ``a + ib``
+    (``sigma > ln|d|``): on each grid interval ``[a_i, a_i+1]`` the right-hand
+    side is linear and ``e^{2a} - d^2`` increasing, which bounds ``b^2 =
+    |z|^2 - a^2`` from above.  Beyond ``A`` no root can exist because
+    ``(kT^2 + 2|d kT| a) / (e^{2a} - d^2) < a^2`` there.  Vectorized in ``kap``.
+    """
+    kap = np.atleast_1d(np.asarray(kap, float))
+    ak = np.abs(kap)
+    A = max(sigma, 1.0)
+    while np.any((ak ** 2 + 2 * abs(d) * ak * A) / (math.exp(2 * A) - d * d) >= A * A):
+        A += 1.0
+    if d == 0.0:
+        a = np.linspace(sigma, A, 300)
+    else:
+        L = math.log(abs(d))
+        a = L + np.geomspace(sigma - L, A - L, 300)
+        a[0] = sigma
+    num = kap[:, None] * (kap[:, None] - 2.0 * d * a[None, :])
+    hi_num = np.maximum(num[:, :-1], num[:, 1:])
+    den = np.exp(2.0 * a[:-1]) - d * d
+    lo_sq = np.where((a[:-1] <= 0.0) & (a[1:] >= 0.0), 0.0, np.minimum(a[:-1] ** 2, a[1:] ** 2))
+    b2 = hi_num / den[None, :] - lo_sq[None, :]
+    possible = b2 >= 0.0
+    Y = np.sqrt(np.max(np.where(possible, b2, 0.0), axis=1)) + 0.5
+    last = np.where(possible, a[None, 1:], sigma)
+    X = np.max(last, axis=1) + 0.5
+    return X, Y
+
+
+def _box_path(sigma, X, Y, step):
+    """Upper half of the rectangle boundary: ``X -> X+iY -> sigma+iY -> sigma``."""
+    def seg(p, q):
+        n = max(2, int(math.ceil(abs(q - p) / step)) + 1)
+        return p + (q - p) * np.linspace(0.0, 1.0, n)[:-1]
+    return np.concatenate([seg(X + 0j, X + 1j * Y), seg(X + 1j * Y, sigma + 1j * Y),
+                           seg(sigma + 1j * Y, sigma + 0j), [sigma + 0j]])
+
+
+def _count_right(kap, d, sigma, step=0.1, max_rounds=40):
+    """Number of roots of (3.22) with ``Re z > sigma`` (with multiplicity).
+
+    Argument principle on the rectangle of :func:`_root_box`, using the
+    conjugate symmetry (winding = 2 x the change of arg along the upper half).
+    The path is refined until every step of ``arg g`` is below ``pi/4``.
+    """
+    X, Y = _root_box(kap, d, sigma)
+    z = _box_path(sigma, float(X[0]), float(Y[0]), step)
+    for _ in range(max_rounds):
+        G = g(z, kap, d)
+        if np.min(np.abs(G)) < 1e-13 * (1.0 + abs(kap)):
+            raise ArithmeticError(f'a root lies on the line Re z = {sigma}: count undefined')
+        inc = np.angle(G[1:] / G[:-1])
+        big = np.nonzero(np.abs(inc) > np.pi / 4)[0]
+        if big.size == 0:
+            break
+        z = np.insert(z, big + 1, 0.5 * (z[big] + z[big + 1]))
+    else:
+        raise ArithmeticError('argument-principle path did not resolve')
+    total = inc.sum() / np.pi
+    n = int(round(total))
+    if abs(total - n) > 0.05:
+        raise ArithmeticError(f'non-integer winding {total:.3f}')
+    return n
+
+
+def count_roots_right(k, d, T, sigma=0.0):
+    """Number of roots of (3.21) with ``Re s > sigma`` [1/s], counted with multiplicity.
+
+    Argument principle on a rectangle that provably contains every root
+    right of ``sigma`` (see the module docstring).  ``sigma`` must lie right
+    of the neutral chain, ``sigma > ln|d| / T``: left of it there are
+    infinitely many roots.
+
+    Raises
+    ------
+    ValueError
+        If ``sigma <= ln|d|/T``.
+    ArithmeticError
+        If a root lies on ``Re s = sigma`` (the count is undefined there).
+    """
+    k, d, T = _check_kdT(k, d, T, positive_T=True)
+    sigma = check_finite('sigma', sigma)
+    if d != 0.0 and sigma * T <= math.log(abs(d)):
+        raise ValueError(f'sigma = {sigma} 1/s must be > ln|d|/T = {math.log(abs(d)) / T:.6g} 1/s '
+                         '(infinitely many roots to its right)')
+    return _count_right(k * T, d, sigma * T)
+
+
+@dataclass(frozen=True)
+class RootReport:
+    """Rightmost root of (3.21) together with its verification.
+
+    ``rightmost`` is what :func:`rightmost_root` returns; ``supremum`` its
+    real part; ``attained`` False when the supremum is the chain abscissa
+    ``ln|d|/T`` and no isolated root reaches it.  ``multiplicity`` is known
+    exactly only at the degenerate points (2 or 3), else 1 (0 when not
+    attained).  ``n_right`` is the argument-principle count of roots with
+    ``Re s > supremum + margin`` (must be 0), ``n_near`` the count right of
+    ``supremum - margin`` (``None`` when that line is left of the chain).
+    """
+
+    k: float
+    d: float
+    T: float
+    rightmost: complex
+    supremum: float
+    attained: bool
+    multiplicity: int
+    chain_abscissa: float
+    roots: tuple
+    residual: float
+    margin: float
+    n_right: int
+    n_near: object
+    verified: bool
+
+
+def verify_rightmost(k, d, T, count=6, margin=1e-6):
+    """Rightmost root plus the other dominant roots, each verified.
+
+    Every listed root must have a relative residual below 1e-9, the
+    argument-principle count right of ``supremum + margin/T`` must be zero,
+    and right of ``supremum - margin/T`` it must be at least the multiplicity
+    of the rightmost root (when that line is right of the chain).
+
+    Returns
+    -------
+    RootReport
+    """
+    k, d, T = _check_kdT(k, d, T, positive_T=True)
+    kap = k * T
+    roots, mult = _roots_normalized(kap, d, n_branches=max(N_BRANCHES, count + 2))
+    z, attained, m = _rightmost_normalized(kap, d)
+    listed = np.array(roots[:count])
+    res = float(np.max(_residual(listed, kap, d))) if listed.size else 0.0
+    L = math.log(abs(d)) if d != 0.0 else -math.inf
+    n_right = _count_right(kap, d, z.real + margin)
+    n_near = None
+    if z.real - margin > L and attained:
+        try:
+            n_near = _count_right(kap, d, z.real - margin)
+        except ArithmeticError:
+            n_near = None
+    ok = res < 1e-9 and n_right == 0 and (n_near is None or n_near >= max(m, 1))
+    return RootReport(k, d, T, complex(z.real / T, z.imag / T), z.real / T, attained, m,
+                      L / T, tuple(listed / T), res, margin / T, n_right, n_near, bool(ok))
+
+
+def root_count_chart(kT, d, sigma=0.0, step=0.1):
+    """Root counts of (3.22) right of ``Re z = sigma`` on a ``(d, kT)`` grid (Fig. 3.8).
+
+    Parameters
+    ----------
+    kT : array_like, shape (n,)
+        Normalized gains.
+    d : array_like, shape (m,)
+        Derivative gains, ``|d| < 1`` and ``sigma > ln|d|``.
+
+    Returns
+    -------
+    ndarray of int, shape (m, n)
+        ``counts[i, j]`` = number of roots with ``Re z > sigma`` at
+        ``(kT[j], d[i])``; 0 is the stable region (3.23) for ``sigma = 0``.
+
+    Notes
+    -----
+    Vectorized over ``kT``: one path per row of ``d`` (the union of the
+    boxes), fixed step; points whose winding is not clearly an integer
+    or whose path is too coarse are recounted with the adaptive path.
+    """
+    kT = np.asarray(kT, float).ravel()
+    d = np.asarray(d, float).ravel()
+    for name, arr in (('kT', kT), ('d', d)):
+        if not np.all(np.isfinite(arr)):
+            raise ValueError(f'{name} must be finite')
+    if np.any(np.abs(d) >= 1.0):
+        raise ValueError('d must satisfy -1 < d < 1 (Eq. 3.23)')
+    sigma = check_finite('sigma', sigma)
+    counts = np.empty((d.size, kT.size), dtype=int)
+    for i, di in enumerate(d):
+        if di != 0.0 and sigma <= math.log(abs(di)):
+            raise ValueError(f'sigma = {sigma} must be > ln|d| = {math.log(abs(di)):.6g}')
+        X, Y = _root_box(kT, di, sigma)
+        z = _box_path(sigma, float(X.max()), float(Y.max()), step)
+        with np.errstate(all='ignore'):
+            G = kT[:, None] * np.exp(-z)[None, :] + (z - di * z * np.exp(-z))[None, :]
+            inc = np.angle(G[:, 1:] / G[:, :-1])
+        total = inc.sum(axis=1) / np.pi
+        n = np.rint(total)
+        bad = (np.abs(inc).max(axis=1) > np.pi / 2) | (np.abs(total - n) > 0.05) | ~np.isfinite(total)
+        counts[i] = n.astype(int)
+        for j in np.nonzero(bad)[0]:
+            try:
+                counts[i, j] = _count_right(kT[j], di, sigma)
+            except ArithmeticError:
+                counts[i, j] = -1               # a root on the line: boundary point
+    return counts
+
+
+# --------------------------------------------------------------------------
+# regions, margins, Lemma 3.2 and the optimal gains
+# --------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Margins:
+    """Distance of ``(k, d, T)`` to the boundary of (3.15)/(3.23).
+
+    ``relative`` is :func:`merlin_formation.gains.margin` (``1 - kT/bound``);
+    ``k_max`` [1/s] and ``delay_max`` [s] are the largest gain and delay
+    that keep the point inside; ``decay_rate`` [1/s] is ``-Re`` of the
+    rightmost root (the stability exponent ``-lambda_0`` of Thm 3.4/3.5).
+    """
+
+    in_region: bool
+    kT: float
+    kT_bound: float
+    relative: float
+    k_max: float
+    delay_max: float
+    decay_rate: float
+
+
+def margins(k, d, T):
+    """Margins to the stability boundary, Eq. (3.15) (``d == 0``) or (3.23).
+
+    Reuses :func:`merlin_formation.gains.in_region` and
+    :func:`merlin_formation.gains.margin`.
+    """
+    k, d, T = _check_kdT(k, d, T)
+    bound = gains.kt_bound(d)
+    k_max = bound / T if T > 0.0 else math.inf        # [1/s]
+    delay_max = bound / k if k > 0.0 else 0.0         # [s]
+    return Margins(gains.in_region(k, d, T), k * T, bound, gains.margin(k, d, T),
+                   k_max, delay_max, -rightmost_root(k, d, T).real)
+
+
+@dataclass(frozen=True)
+class Intersection:
+    """An intersection ``(k, a)`` of Psi and Phi (Lemma 3.2), normalized (``k = kT``).
+
+    ``b`` is the imaginary part of the complex root there (0 for the
+    ``b = 0`` case); ``case`` is ``'b=0'`` (Eqs. (3.33)-(3.34)), ``'b!=0'``
+    (``a = ln(-d)``, ``k = 2 d ln(-d)``) or ``'b in 2piZ'`` (``a = ln d``,
+    ``k = 0``).
+    """
+
+    k: float
+    a: float
+    b: float
+    case: str
+
+
+def _lemma_b(L):
+    """Smallest ``b > 0`` with ``-L (1 - cos b) = b sin b`` (3.35), ``b`` not in ``2 pi Z``.
+
+    With ``t = b/2`` it reads ``tan t = 2 t / |L|``; the first solution lies
+    in ``(0, pi/2)`` if ``|L| < 2``, else in ``(pi, 3 pi / 2)``.
+    """
+    c = 2.0 / abs(L)
+    lo, hi = (1e-9, math.pi / 2 - 1e-12) if c > 1.0 else (math.pi + 1e-12, 1.5 * math.pi - 1e-12)
+    t = optimize.brentq(lambda t: math.sin(t) - c * t * math.cos(t), lo, hi, xtol=1e-15)
+    return 2.0 * t
+
+
+def intersections(d):
+    """All intersection points of Psi and Phi for ``d`` (Lemma 3.2), normalized.
+
+    * ``b = 0``: ``0 = 1 + a - d e^{-a}`` (3.34), i.e. ``a = W_j(d e) - 1``,
+      and ``k = d a - a e^a`` (3.33); real only for ``d >= -e^-2``.
+    * ``b != 0``, ``d < 0``: ``a = ln(-d)``, ``k = 2 d ln(-d)``.
+    * ``b in 2 pi Z``, ``d > 0``: ``a = ln d``, ``k = 0``.
+    """
+    d = _check_d(d)
+    pts = []
+    crit, inflection = _critical_points(d)
+    for a in crit:
+        pts.append(Intersection(float(psi(a, d)), a, 0.0, 'b=0'))     # Eqs. (3.33)-(3.34)
+    if d < 0.0:
+        L = math.log(-d)
+        pts.append(Intersection(2.0 * d * L, L, _lemma_b(L), 'b!=0'))  # Lemma 3.2 (b != 0)
+    elif d > 0.0:
+        pts.append(Intersection(0.0, math.log(d), 2.0 * math.pi, 'b in 2piZ'))
+    return sorted(pts, key=lambda p: -p.a)
+
+
+def optimal_k(d, T=1.0):
+    """Gain that minimizes the rightmost real part for a given ``d`` (Lemma 3.2, Thm 3.3).
+
+    ``min_k a~(kT, d) = max_i a_i`` over the intersections with ``k_i > 0``:
+    ``a = W_0(d e) - 1`` for ``d >= -e^-2`` (3.33)-(3.34), otherwise
+    ``a = ln(-d)``, ``k = 2 d ln(-d) / T``.
+
+    Returns
+    -------
+    k : float
+        Optimal gain [1/s].
+    lambda0 : float
+        The smallest stability exponent ``a / T`` [1/s] (Thm 3.4/3.5).
+    """
+    d = _check_d(d)
+    T = _check_T(T)
+    best = max((p for p in intersections(d) if p.k > 0.0), key=lambda p: p.a)
+    return best.k / T, best.a / T
+
+
+def optimal_p(T):
+    """Thm 3.4: ``k = e^-1/T``, ``lambda0 = -1/T`` (from :func:`merlin_formation.gains.optimal_p`)."""
+    return gains.optimal_p(T)
+
+
+def optimal_pd(T):
+    """Thm 3.5: ``k = 4 e^-2/T``, ``d = -e^-2``, ``lambda0 = -2/T`` (:func:`merlin_formation.gains.optimal_pd`)."""
+    return gains.optimal_pd(T)
+
+
+def rightmost_curve(kT, d):
+    """``a~(kT, d)``: real part of the rightmost root of (3.22) over ``kT`` (Fig. 3.10, Thm 3.3)."""
+    d = _check_d(d)
+    kT = np.asarray(kT, float)
+    if not np.all(np.isfinite(kT)):
+        raise ValueError('kT must be finite')
+    return np.array([_rightmost_normalized(float(x), d)[0].real for x in kT.ravel()]).reshape(kT.shape)
+
+
+# --------------------------------------------------------------------------
+# time-domain check: method of steps
+# --------------------------------------------------------------------------
+
+def _simpson_matrix(m):
+    """``W`` with ``(f @ W)[j] = int_0^{t_j} f`` (cumulative Simpson on ``m+1`` points, unit step)."""
+    return cumulative_simpson(np.eye(m + 1), dx=1.0, axis=0, initial=0.0)
+
+
+def _method_of_steps(rate, x0, T, n_delays, m, stop=None, check_every=20):
+    """Integrate ``x'(t) = rate(x(t-T), x'(t-T))`` from the constant history ``x0``.
+
+    The right-hand side only involves delayed values, so on each delay
+    interval ``x`` is a cumulative quadrature of known data (method of
+    steps).  ``x0`` may be an array (one trajectory per entry).  Returns
+    ``(t, x, v)`` on the last interval (``m + 1`` points); ``stop(x, v)``, if
+    given, ends the run early when it returns True for every trajectory.
+    """
+    x0 = np.asarray(x0, float)
+    T = np.asarray(T, float)
+    W = _simpson_matrix(m) * (T[..., None, None] / m if T.ndim else T / m)
+    x = np.repeat(x0[..., None], m + 1, axis=-1)
+    v = np.zeros_like(x)
+    for j in range(n_delays):
+        v = rate(x, v)
+        x = x[..., -1:] + (v[..., None, :] @ W)[..., 0, :]
+        if stop is not None and j % check_every == check_every - 1 and stop(x, v):
+            break
+    return j + 1, x, v
+
+
+def simulate_pd(k, d, T, t_end, m=64, x0=1.0):
+    """Solution of the PD loop (3.20) ``x' = -k x(t-T) + d x'(t-T)``, history ``x = x0``, ``x' = 0``.
+
+    Method of steps with cumulative Simpson (:func:`scipy.integrate.cumulative_simpson`),
+    ``m`` points per delay, so the derivative jumps at ``t = jT`` (which a
+    neutral equation keeps) fall on the grid.
+
+    Returns
+    -------
+    t, x : ndarray
+        Time [s] and solution on ``[0, t_end]``.
+    """
+    k, d, T = _check_kdT(k, d, T, positive_T=True)
+    n = int(math.ceil(check_finite('t_end', t_end) / T))
+    W = _simpson_matrix(m) * (T / m)
+    x = np.full(m + 1, float(x0))
+    v = np.zeros(m + 1)
+    xs = [x[:1]]
+    for _ in range(n):
+        v = -k * x + d * v                                  # Eq. (3.20)
+        x = x[-1] + v @ W
+        xs.append(x[1:])
+    return np.arange(n * m + 1) * (T / m), np.concatenate(xs)
+
+
+# --------------------------------------------------------------------------
+# internal dynamics, Thm 3.6
+# --------------------------------------------------------------------------
+
+def internal_coefficients(v_leader, beta_leader, rho_d, alpha_d, wheelbase):
+    """``M`` and ``N`` of the internal dynamics (3.41) ``x' = M sin(x(t-T)) - N``.
+
+    ``M = v_L / (rho_d cos(alpha_d))``, ``N = v_L tan(beta_L) / l`` (3.41), both
+    [1/s]; ``x = e_3 - alpha_d`` [rad].
+
+    Parameters
+    ----------
+    v_leader : float
+        Leader speed ``v_L`` [m/s], ``!= 0``.
+    beta_leader : float
+        Leader steering angle ``beta_L`` [rad], ``|beta_L| < pi/2``.
+    rho_d : float
+        Desired separation [m], ``> 0``.
+    alpha_d : float
+        Desired bearing [rad], ``|alpha_d| < pi/2`` (Section 3.3.2).
+    wheelbase : float
+        ``l`` [m], ``> 0``.
+    """
+    v = check_finite('v_leader', v_leader)
+    beta = check_finite('beta_leader', beta_leader)
+    rho_d = check_finite('rho_d', rho_d)
+    alpha_d = check_finite('alpha_d', alpha_d)
+    l = check_finite('wheelbase', wheelbase)
+    if v == 0.0:
+        raise ValueError('v_leader must be != 0 (M != 0 in Eq. 3.41)')
+    if not abs(beta) < math.pi / 2:
+        raise ValueError(f'beta_leader must satisfy |beta_leader| < pi/2, got {beta}')
+    if rho_d <= 0.0:
+        raise ValueError(f'rho_d must be > 0 m, got {rho_d}')
+    if not abs(alpha_d) < math.pi / 2:
+        raise ValueError(f'alpha_d must satisfy |alpha_d| < pi/2 (Section 3.3.2), got {alpha_d}')
+    if l <= 0.0:
+        raise ValueError(f'wheelbase must be > 0 m, got {l}')
+    M = v / (rho_d * math.cos(alpha_d))      # Eq. (3.41) [1/s]
+    N = v * math.tan(beta) / l               # Eq. (3.41) [1/s]
+    return M, N
+
+
+def leader_steering_bound(rho_d, alpha_d, wheelbase):
+    """Remark (a) of Section 3.3.2: ``|beta_L| < atan(l / (rho_d |cos(alpha_d)|))`` [rad].
+
+    Equivalent to ``|N| < |M|`` in (3.41): two equilibria exist.
+    """
+    rho_d = check_finite('rho_d', rho_d)
+    alpha_d = check_finite('alpha_d', alpha_d)
+    l = check_finite('wheelbase', wheelbase)
+    if rho_d <= 0.0 or l <= 0.0:
+        raise ValueError('rho_d and wheelbase must be > 0 m')
+    return math.atan(l / (rho_d * abs(math.cos(alpha_d))))
+
+
+@dataclass(frozen=True)
+class Equilibrium:
+    """An equilibrium of (3.41) and its local stability (Thm 3.6).
+
+    ``x`` [rad] in ``[0, 2 pi)``; ``slope`` is ``M_hat`` of the linearization
+    ``y' = slope * y(t - T)`` ((3.44)); ``stability`` is ``'stable'``,
+    ``'unstable'``, ``'critical'`` (``|C| = pi/2``, on the boundary of (3.45))
+    or ``'semi-stable'`` (``|M| = |N|``: the two equilibria merge, the
+    linearization has the root 0 and solutions approach from one side only);
+    ``rightmost_root`` [1/s] of ``s - slope e^{-sT}``.
+    """
+
+    name: str
+    x: float
+    slope: float
+    stability: str
+    rightmost_root: complex
+
+
+def _check_MNT(M, N, T):
+    M = check_finite('M', M)
+    N = check_finite('N', N)
+    T = check_finite('T', T)
+    if M == 0.0:
+        raise ValueError('M must be != 0 (Eq. 3.41)')
+    if T < 0.0:
+        raise ValueError(f'delay T must be >= 0 s, got {T}')
+    return M, N, T
+
+
+def _local(name, x, slope, T):
+    """Thm 3.1 applied to ``y' = slope y(t-T)``: stable iff ``0 < -slope T < pi/2`` (3.45)."""
+    k = -slope                                 # (3.44) is (3.14) with this gain
+    if k * T == math.pi / 2 or abs(k * T - math.pi / 2) <= 1e-12:
+        label = 'critical'
+    else:
+        label = 'stable' if gains.in_region(k, 0.0, T) else 'unstable'
+    return Equilibrium(name, x % (2.0 * math.pi), slope, label, rightmost_root(k, 0.0, T))
+
+
+def internal_equilibria(M, N, T):
+    """Equilibria of (3.41) in ``[0, 2 pi)`` and their local stability, Thm 3.6.
+
+    * ``|M| < |N|``: none.
+    * ``|M| = |N|`` (relative tolerance 1e-12): ``x_e = sgn(N/M) pi/2``, semi-stable.
+    * ``|M| > |N|``: ``x1 = arcsin(N/M)``, ``x2 = pi - arcsin(N/M)``; with
+      ``C = sgn(M) T sqrt(M^2 - N^2)`` (3.42), ``x1`` is stable if
+      ``-C in (0, pi/2)``, ``x2`` if ``C in (0, pi/2)`` ((3.45)).  At
+      ``T = 0`` the sign of ``M`` decides (the closed interval ``[0, pi/2)``
+      of Thm 3.6 would call both stable there; the linearization
+      ``y' = -/+ M_hat y`` does not).
+
+    Returns
+    -------
+    case : str
+        ``'|M|<|N|'``, ``'|M|=|N|'`` or ``'|M|>|N|'``.
+    equilibria : list of Equilibrium
+    """
+    M, N, T = _check_MNT(M, N, T)
+    if abs(abs(M) - abs(N)) <= 1e-12 * abs(M):
+        x = math.copysign(math.pi / 2, N / M)
+        return '|M|=|N|', [Equilibrium('x_e', x % (2 * math.pi), 0.0, 'semi-stable', 0j)]
+    if abs(M) < abs(N):
+        return '|M|<|N|', []
+    sigma = math.asin(N / M)
+    M_hat = M * math.cos(sigma)                # = sgn(M) sqrt(M^2 - N^2) [1/s]
+    return '|M|>|N|', [_local('x1', sigma, M_hat, T),                 # Eq. (3.44)
+                       _local('x2', math.pi - sigma, -M_hat, T)]
+
+
+def _internal_rate(M, N):
+    return lambda x, v: M * np.sin(x) - N      # Eq. (3.41), delayed argument
+
+
+def _attracted(nu, T, n_initial, m, tol, t_scale):
+    """For ``x' = -sin(x(t-T)) - nu`` (normalized ``M = -1``): does every constant start converge?
+
+    ``nu`` and ``T`` are arrays of one shape; returns a bool array.  A
+    trajectory counts as converged when, over one whole delay interval, it
+    stays within ``tol`` rad of the stable equilibrium ``-arcsin(nu)``
+    (mod 2 pi), where the linearization is stable (Thm 3.6) and ``sin`` is
+    nearly linear.
+    """
+    c = (np.arange(n_initial) + 0.5) * (2.0 * np.pi / n_initial)
+    nu_b = np.broadcast_to(nu[..., None], nu.shape + (n_initial,))
+    xs = -np.arcsin(nu)[..., None, None]
+
+    def dist(x):
+        return np.abs((x - xs + np.pi) % (2.0 * np.pi) - np.pi).max(axis=-1)
+
+    def rate(x, v):
+        return -np.sin(x) - nu_b[..., None]    # Eq. (3.41) with M = -1, N = nu
+
+    n_delays = int(math.ceil(np.max(t_scale / T)))
+    T_b = np.broadcast_to(T[..., None], nu_b.shape)
+    _, x, _ = _method_of_steps(rate, np.broadcast_to(c, nu_b.shape), T_b, n_delays, m,
+                               stop=lambda x, v: bool(np.all(dist(x) < tol)))
+    return np.all(dist(x) < tol, axis=-1)
+
+
+def attraction_delay_normalized(nu, n_initial=24, m=12, tol=0.05, rounds=4, points=7,
+                                horizon=300.0):
+    """``tau_a(nu) = |M| T_a(M, N)`` for ``nu = |N/M| < 1`` (Fig. 3.11), vectorized over ``nu``.
+
+    Rescaling time by ``|M|`` and the symmetries ``x -> x + pi`` (``M -> -M``)
+    and ``x -> -x`` (``N -> -N``) make ``|M| T_a`` a function of ``|N/M|``
+    only.  It is searched in ``(0, T_loc]``, ``T_loc = pi / (2 sqrt(1 - nu^2))``
+    the local-stability bound of Thm 3.6, by ``rounds`` of a ``points``-point
+    section search; each candidate ``T`` is accepted when all ``n_initial``
+    constant initial functions ``x = c``, ``c`` spread over ``[0, 2 pi)``,
+    converge within ``horizon / sqrt(1 - nu^2)`` (normalized time).
+
+    Returns the largest accepted ``T`` (a lower estimate: convergence that is
+    slower than the horizon counts as failure).
+    """
+    nu = np.abs(np.atleast_1d(np.asarray(nu, float)))
+    if not np.all(np.isfinite(nu)) or np.any(nu >= 1.0):
+        raise ValueError('nu = |N/M| must be finite and < 1 (two equilibria, Thm 3.6)')
+    Mh = np.sqrt(1.0 - nu ** 2)
+    lo = np.zeros_like(nu)
+    hi = np.pi / (2.0 * Mh)
+    frac = np.arange(1, points + 1) / (points + 1.0)
+    for r in range(rounds):
+        Ts = lo[:, None] + (hi - lo)[:, None] * (frac if r else np.append(frac[1:], 1.0 - 1e-9))[None, :]
+        ok = _attracted(np.repeat(nu[:, None], Ts.shape[1], axis=1), Ts, n_initial, m, tol,
+                        horizon / Mh[:, None])
+        first_bad = np.where(ok.all(axis=1), Ts.shape[1], np.argmin(ok, axis=1))
+        idx = np.arange(nu.size)
+        new_lo = np.where(first_bad > 0, Ts[idx, np.maximum(first_bad - 1, 0)], lo)
+        hi = np.where(first_bad < Ts.shape[1], Ts[idx, np.minimum(first_bad, Ts.shape[1] - 1)], hi)
+        lo = new_lo
+    return lo
+
+
+@dataclass(frozen=True)
+class Attraction:
+    """Numerical delay bound for global attraction of (3.41) (Fig. 3.11).
+
+    ``T_a`` [s] (lower estimate); ``T_local`` [s] = ``pi / (2 sqrt(M^2 - N^2))``,
+    the local bound of Thm 3.6 (``T_a <= T_local``).
+    """
+
+    T_a: float
+    T_local: float
+
+
+def attraction_delay(M, N, **kw):
+    """``T_a(M, N)`` [s]: largest delay for which every constant initial function converges.
+
+    Integrates (3.41) by the method of steps from ``x = c`` on ``[-T, 0]`` for
+    ``c`` spread over ``[0, 2 pi)``; see :func:`attraction_delay_normalized`
+    (keyword arguments are passed on).  ``None`` unless ``|M| > |N|``.
+    """
+    M, N, _ = _check_MNT(M, N, 0.0)
+    if abs(N) >= abs(M) * (1.0 - 1e-12):
+        return None
+    nu = abs(N / M)
+    tau = float(attraction_delay_normalized(nu, **kw)[0])
+    return Attraction(tau / abs(M), math.pi / (2.0 * math.sqrt(M * M - N * N)))
+
+
+def simulate_internal(M, N, T, c, t_end, m=32):
+    """Solution of (3.41) from the constant initial function ``x = c`` on ``[-T, 0]``.
+
+    Returns ``(t, x)`` [s, rad] on ``[0, t_end]`` (method of steps, ``m``
+    points per delay).
+    """
+    M, N, T = _check_MNT(M, N, T)
+    if T == 0.0:
+        raise ValueError('delay T must be > 0 s for the method of steps')
+    n = int(math.ceil(check_finite('t_end', t_end) / T))
+    W = _simpson_matrix(m) * (T / m)
+    x = np.full(m + 1, check_finite('c', c))
+    xs = [x[:1]]
+    for _ in range(n):
+        x = x[-1] + (M * np.sin(x) - N) @ W                 # Eq. (3.41)
+        xs.append(x[1:])
+    return np.arange(n * m + 1) * (T / m), np.concatenate(xs)

@@ -1,0 +1,153 @@
+"""Laws (3.4)/(3.11)/(3.12)/(3.19), guards, history and rules 2-4 of the follower."""
+import math
+
+import numpy as np
+import pytest
+
+from merlin_formation.control import (Follower, FollowerConfig, Gains, io_linearization,
+                                      p_law, pd_law, validate_follower)
+from merlin_formation.history import StateHistory
+from merlin_formation.model import (Limits, State, formation_outputs, formation_rates, step,
+                                    yaw_rate)
+
+L = 0.5
+BIG = Limits(L, 1e6, 1.5707)
+
+
+def test_law_3_4_realises_3_3_exactly_without_delay():
+    rng = np.random.default_rng(1)
+    n = 0
+    for _ in range(200):
+        lead = State(0.0, *rng.uniform(-3, 3, 2), rng.uniform(-3, 3), rng.uniform(0.2, 2.0))
+        fol = State(0.0, *rng.uniform(-3, 3, 2), rng.uniform(-3, 3))
+        rho, alpha, phi = formation_outputs(lead, fol)
+        if rho < 0.5 or abs(math.cos(alpha)) < 0.2:
+            continue
+        omega_L = yaw_rate(lead.v, rng.uniform(-0.4, 0.4), L)
+        rho_dot = p_law(2.0, rho, 3.0)                           # (3.3)
+        alpha_dot = p_law(0.3, alpha, 4.0)
+        v_F, beta_F = io_linearization(rho_dot, alpha_dot, rho, alpha, phi, lead.v, L)
+        got = formation_rates(rho, alpha, phi, v_F, yaw_rate(v_F, beta_F, L), lead.v, omega_L)
+        assert got[0] == pytest.approx(rho_dot, abs=1e-9)
+        assert got[1] == pytest.approx(alpha_dot, abs=1e-9)
+        n += 1
+    assert n > 50
+
+
+def test_pd_law_3_19_and_p_law_3_11():
+    assert p_law(2.0, 1.5, 0.8) == pytest.approx(0.4)
+    assert pd_law(2.0, 1.5, 0.3, 0.8, -0.1) == pytest.approx(0.4 - 0.03)
+
+
+def test_guards_keep_inputs_finite():
+    # cos(alpha) = 0 (remark (b) of 3.3.2) and a vanishing denominator (v_F -> 0)
+    for args in [(0.1, 0.1, 2.0, math.pi / 2, 0.3, 1.0), (0.0, 0.1, 2.0, 0.0, math.pi / 2, 0.0)]:
+        v, beta = io_linearization(*args, L)
+        assert math.isfinite(v) and math.isfinite(beta)
+
+
+def _cfg(**kw):
+    base = dict(rho_d=2.0, alpha_d=0.5, gains=Gains(0.6767, 0.6767, -0.1353, -0.1353),
+                mode='pd', limits=Limits(L, 2.0, 0.5), delay_max=0.8, leader_timeout=1.5)
+    base.update(kw)
+    return FollowerConfig(**base)
+
+
+@pytest.mark.parametrize('kw,needle', [
+    ({'mode': 'pid'}, "mode = 'pid'"), ({'rho_d': 0.2}, 'rho_d = 0.2 m must be > rho_min'),
+    ({'alpha_d': 1.6}, 'alpha_d = 1.6'), ({'leader_timeout': 0.8}, 'leader_timeout = 0.8'),
+    ({'delay_max': math.nan}, 'delay_max must be finite')])
+def test_config_errors_name_value_and_bound(kw, needle):
+    with pytest.raises(ValueError, match=needle.replace('(', r'\(')):
+        _cfg(**kw)
+
+
+def test_rule_2_drops_and_counts_older_leader_messages():
+    f = Follower(_cfg())
+    assert f.on_leader(State(1.0, 0, 0, 0))
+    assert not f.on_leader(State(0.9, 0, 0, 0))
+    assert not f.on_leader(State(1.0, 0, 0, 0))
+    assert f.on_leader(State(1.1, 0, 0, 0))
+    assert f.counts['leader_dropped_old'] == 2 and f.counts['leader_received'] == 4
+    assert f.leader.t == 1.1          # rule 3: the newest is the reference
+
+
+def test_delay_is_read_from_stamps_and_own_state_is_looked_up_at_the_leader_stamp():
+    f = Follower(_cfg())
+    own = [State(0.1 * k, -2.0 + 0.1 * k, -1.0, 0.0, 1.0, 0.0) for k in range(11)]
+    for s in own:
+        f.on_own(s)
+    f.on_leader(State(0.45, 0.0, 0.0, 0.0, 1.0, 0.0))
+    cmd = f.command()
+    assert cmd.status == 'ok'
+    assert cmd.delay == pytest.approx(1.0 - 0.45)                     # rule 4
+    me = State(0.45, -2.0 + 0.45, -1.0, 0.0)                          # interpolated
+    assert (cmd.rho, cmd.alpha) == pytest.approx(formation_outputs(State(0.45, 0, 0, 0), me)[:2])
+
+
+def test_uncompensated_mode_uses_the_current_own_state_3_9():
+    f = Follower(_cfg(mode='uncompensated', gains=Gains(1.5, 2.0)))
+    for k in range(11):
+        f.on_own(State(0.1 * k, -2.0 + 0.1 * k, -1.0, 0.0, 1.0, 0.0))
+    f.on_leader(State(0.45, 0.0, 0.0, 0.0, 1.0, 0.0))
+    cmd = f.command()
+    assert cmd.rho == pytest.approx(math.hypot(1.0, 1.0))   # follower now at (-1, -1)
+
+
+@pytest.mark.parametrize('age,status', [(1.49, 'ok'), (1.51, 'stale')])
+def test_stale_leader_stops_the_robot(age, status):
+    f = Follower(_cfg())
+    for k in range(40):
+        f.on_own(State(0.1 * k, -2.0 + 0.1 * k, -1.0, 0.0, 1.0, 0.0))
+    t_now = 3.9
+    f.on_leader(State(t_now - age, 0.0, 0.0, 0.0, 1.0, 0.0))
+    cmd = f.command()
+    assert cmd.status == status
+    if status == 'stale':
+        assert (cmd.v, cmd.beta, cmd.omega) == (0.0, 0.0, 0.0)
+    else:
+        assert cmd.v != 0.0
+
+
+def test_too_close_stops_the_robot():
+    f = Follower(_cfg())
+    f.on_own(State(0.0, 0.0, 0.0, 0.0))
+    f.on_leader(State(0.0, 0.1, 0.0, 0.0, 1.0))
+    assert f.command().status == 'too_close' and f.command().v == 0.0
+
+
+def test_commands_are_saturated():
+    f = Follower(_cfg(gains=Gains(50.0, 50.0, 0.0, 0.0), mode='p', delay_max=0.0))
+    f.on_own(State(0.0, -20.0, 5.0, 0.0))
+    f.on_leader(State(0.0, 0.0, 0.0, 0.0, 1.0))
+    cmd = f.command()
+    assert cmd.saturated and abs(cmd.v) <= 2.0 and abs(cmd.beta) <= 0.5
+    assert cmd.omega == pytest.approx(yaw_rate(cmd.v, cmd.beta, L))
+
+
+def test_history_interpolates_angles_across_pi_and_refuses_outside_window():
+    h = StateHistory(1.0)
+    h.append(State(0.0, 0.0, 0.0, math.pi - 0.1))
+    h.append(State(0.1, 1.0, 0.0, -math.pi + 0.1))
+    assert not h.append(State(0.05, 0, 0, 0)) and h.out_of_order == 1
+    mid = h.at(0.05)
+    assert mid.x == pytest.approx(0.5)
+    assert abs(abs(mid.theta) - math.pi) < 1e-9
+    assert h.at(-0.01) is None
+    assert h.at(0.2) is None and h.at(0.2, max_extrapolation=0.15).x == 1.0
+
+
+def test_cascade_follower_reaches_its_formation_without_delay():
+    cfg = _cfg(mode='p', gains=Gains(3.0, 4.0), delay_max=0.0)
+    f = Follower(cfg)
+    lead, me = State(0.0, 0.0, 0.0, 0.0), State(0.0, -3.0, -1.0, 0.3)
+    for k in range(300):
+        lead = lead._replace(t=0.1 * k)
+        me = me._replace(t=0.1 * k)
+        f.on_own(me)
+        f.on_leader(lead)
+        cmd = f.command()
+        lead = step(lead, 1.0, 0.05, 0.1, L)
+        me = step(me, cmd.v, cmd.beta, 0.1, L)
+    rho, alpha, _ = formation_outputs(lead, me)
+    assert rho == pytest.approx(2.0, abs=0.01) and alpha == pytest.approx(0.5, abs=0.01)

@@ -1,0 +1,129 @@
+"""Formation nodes over real DDS: scenario vs offline simulator, stale leader, bad parameters.
+
+Tolerance of the scenario comparison (stated in README): after settling, each
+follower's mean rho agrees with the offline simulator within 1 cm and its mean
+alpha within 0.5 deg, and its rho std stays below 1 cm.  The DDS run differs
+from the offline one only by transport timing: a delayed message can reach a
+follower one control period later than in the offline simulator, which the
+delay compensation absorbs.
+"""
+import json
+import math
+import subprocess
+import sys
+import time
+
+import pytest
+
+from rosutil import node_process, ros_node, spin_until  # noqa: F401  (fixtures)
+
+rclpy = pytest.importorskip('rclpy')
+pytestmark = pytest.mark.ros
+
+
+def test_scenario_with_node_processes_reaches_the_offline_result(tmp_path):
+    from merlin_formation import scenario as S
+    from merlin_formation.offline import simulate
+    from merlin_formation.record import read_odometry
+
+    out = subprocess.run([sys.executable, '-m', 'merlin', 'scenario', 'v_formation', '--json',
+                          '--duration', '40', '--no-plot', '--quiet', '--out', str(tmp_path / 'r')],
+                         capture_output=True, text=True, timeout=400)
+    assert out.returncode == 0, out.stderr[-3000:]
+    got = json.loads(out.stdout)
+    scn = S.load('v_formation')
+    want = simulate(scn, duration=40.0).summary(scn)['followers']
+    for f, w in want.items():
+        g = got['followers'][f]
+        assert g['samples'] > 150, f
+        assert abs(g['rho_mean'] - w['rho_mean']) < 0.01, (f, g, w)
+        assert abs(g['alpha_mean'] - w['alpha_mean']) < math.radians(0.5), (f, g, w)
+        assert g['rho_std'] < 0.01, (f, g)
+    assert got['real_time_factor'] > 1.0
+    # the MCAP recording holds every topic and replays the same states
+    rec = got['recorded']
+    assert rec['/merlin2/odom'] >= 390 and rec['/merlin5/leader/odom'] > 300
+    assert rec['/merlin4/formation'] > 300 and rec['/merlin3/cmd_vel'] > 300
+    odom = read_odometry(tmp_path / 'r' / 'bag', scn.robots)
+    assert odom['merlin1'].shape[0] >= 390
+
+
+def _odom(t, x, y, theta, v):
+    from nav_msgs.msg import Odometry
+
+    from merlin.ros_util import state_to_odom
+    from merlin_formation.model import State
+    return state_to_odom(State(t, x, y, theta, v, 0.0), Odometry())
+
+
+def test_stale_leader_stops_the_follower_and_it_resumes(node_process, ros_node):
+    from diagnostic_msgs.msg import DiagnosticArray
+    from geometry_msgs.msg import TwistStamped
+    from nav_msgs.msg import Odometry
+
+    from merlin.ros_util import diag_values
+    node_process('follower', '--ros-args', '-r', '__ns:=/stale', '-p', 'rho_d:=2.0',
+                 '-p', 'leader_timeout:=1.0', '-p', 'delay_max:=0.8', '-p', 'own_timeout:=5.0')
+    n = ros_node
+    cmds, views = [], []
+    n.create_subscription(TwistStamped, '/stale/cmd_vel', cmds.append, 50)
+    n.create_subscription(DiagnosticArray, '/stale/formation',
+                          lambda m: views.append(diag_values(m.status[0])), 50)
+    own = n.create_publisher(Odometry, '/stale/odom', 50)
+    lead = n.create_publisher(Odometry, '/stale/leader/odom', 50)
+    spin_until(n, lambda: own.get_subscription_count() and lead.get_subscription_count()
+               and n.count_publishers('/stale/cmd_vel') and n.count_publishers('/stale/formation'))
+    t0 = time.time()
+
+    def drive(seconds, with_leader):
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            t = time.time() - t0
+            if with_leader:
+                lead.publish(_odom(t, 0.5 * t, 0.0, 0.0, 0.5))
+            own.publish(_odom(t, 0.5 * t - 2.0, -0.5, 0.0, 0.5))
+            n.executor_.spin_once(timeout_sec=0.1)
+
+    drive(1.5, True)
+    assert views and views[-1]['status'] == 'ok' and cmds[-1].twist.linear.x != 0.0
+    drive(2.0, False)                                   # leader silent > leader_timeout
+    assert views[-1]['status'] == 'stale'
+    assert cmds[-1].twist.linear.x == 0.0 and cmds[-1].twist.angular.z == 0.0
+    assert views[-1]['delay'] > 1.0
+    drive(1.0, True)                                    # fresh data again
+    assert views[-1]['status'] == 'ok' and cmds[-1].twist.linear.x != 0.0
+
+
+@pytest.mark.parametrize('args,needle', [
+    (['-p', 'k_rho:=5.0'], 'k_rho = 5.0 with delay_max = 0.8 s gives k_rho*T = 4'),
+    (['-p', 'mode:=pd', '-p', 'd_alpha:=-1.0'], 'd_alpha = -1.0 is outside the stability region'),
+    (['-p', 'mode:=pid'], "mode = 'pid' is not one of"),
+    (['-p', 'leader_timeout:=0.5'], 'leader_timeout = 0.5 s must be > delay_max = 0.8 s'),
+])
+def test_bad_parameters_are_refused_at_start_with_a_message(args, needle):
+    out = subprocess.run([sys.executable, '-m', 'merlin', 'follower', '--ros-args', *args],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2
+    assert needle in out.stderr and 'Traceback' not in out.stderr
+
+
+def test_unstable_gains_set_live_are_refused(node_process, ros_node):
+    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+    from rcl_interfaces.srv import SetParameters
+
+    node_process('follower', '--ros-args', '-r', '__ns:=/live')
+    n = ros_node
+    cli = n.create_client(SetParameters, '/live/follower/set_parameters')
+    spin_until(n, cli.service_is_ready)
+
+    def set_k(value):
+        req = SetParameters.Request(parameters=[Parameter(name='k_rho', value=ParameterValue(
+            type=ParameterType.PARAMETER_DOUBLE, double_value=value))])
+        fut = cli.call_async(req)
+        spin_until(n, fut.done)
+        return fut.result().results[0]
+
+    bad = set_k(3.0)
+    assert not bad.successful and 'k_rho = 3.0' in bad.reason and '1.69' in bad.reason
+    ok = set_k(1.0)
+    assert ok.successful

@@ -1,0 +1,145 @@
+"""Scenario files: parsing, rcl key matching, validation, and the node list (no ROS)."""
+import math
+import subprocess
+import sys
+import textwrap
+
+import pytest
+
+from merlin_formation import scenario as S
+from merlin_formation.gains import optimal_pd
+
+SHIPPED = ['v_formation', 'no_delay', 'uncompensated', 'p_type', 'merlin_experiment']
+
+
+@pytest.mark.parametrize('name', SHIPPED)
+def test_every_shipped_scenario_loads_and_is_listed(name):
+    scn = S.load(name)
+    assert scn.followers and scn.links
+    assert name in S.list_scenarios()
+
+
+def test_v_formation_is_the_issue_s_main_job():
+    scn = S.load('v_formation')
+    assert (scn.leader_path.kind, scn.leader_path.v, scn.leader_path.beta) == ('circle', 1.0, 0.05)
+    k, d, _ = optimal_pd(0.8)
+    want = {'merlin2': (2.0, math.pi / 4), 'merlin3': (2.0, -math.pi / 4),
+            'merlin4': (3.5, math.pi / 6), 'merlin5': (3.5, -math.pi / 6)}
+    for f, (rho_d, alpha_d) in want.items():
+        c = scn.followers[f]
+        assert (c.rho_d, c.alpha_d) == pytest.approx((rho_d, alpha_d))
+        assert (c.gains.k_rho, c.gains.k_alpha, c.gains.d_rho, c.gains.d_alpha) == \
+            pytest.approx((k, k, d, d), abs=1e-12)
+        assert c.mode == 'pd' and c.delay_max == 0.8
+    assert {(lk.leader, lk.follower) for lk in scn.links} == {
+        ('merlin1', 'merlin2'), ('merlin1', 'merlin3'), ('merlin3', 'merlin4'),
+        ('merlin3', 'merlin5')}
+
+
+@pytest.mark.parametrize('key,fqn,match', [
+    ('/**/follower', '/merlin2/follower', True), ('/**/follower', '/follower', True),
+    ('/merlin2/follower', '/merlin2/follower', True), ('/merlin3/follower', '/merlin2/follower', False),
+    ('follower', '/merlin2/follower', False), ('follower', '/follower', True),
+    ('/**', '/a/b', True), ('/*/follower', '/merlin2/follower', True),
+    ('/*/follower', '/a/b/follower', False)])
+def test_params_file_keys_match_like_rcl(key, fqn, match):
+    assert S._key_matches(key, fqn) is match
+
+
+def test_specific_entries_override_wildcards_in_file_order():
+    doc = {'/**/follower': {'ros__parameters': {'rho_d': 1.0, 'k_rho': 0.5}},
+           '/merlin2/follower': {'ros__parameters': {'rho_d': 2.0}}}
+    assert S.node_params(doc, '/merlin2/follower') == {'rho_d': 2.0, 'k_rho': 0.5}
+    assert S.node_params(doc, '/merlin3/follower') == {'rho_d': 1.0, 'k_rho': 0.5}
+
+
+def test_node_list_one_process_per_node_with_the_right_wiring():
+    scn = S.load('v_formation')
+    specs = S.node_specs(scn, summary_file='/tmp/s.json', extra_subscribers=1)
+    kinds = [s.executable for s in specs]
+    assert kinds.count('follower') == 4 and kinds.count('delay_buffer') == 4
+    assert kinds.count('sim') == kinds.count('leader') == kinds.count('monitor') == 1
+    buf = next(s for s in specs if s.executable == 'delay_buffer' and s.namespace == '/merlin4')
+    assert dict(buf.remappings) == {'input': '/merlin3/odom', 'output': '/merlin4/leader/odom'}
+    sim = next(s for s in specs if s.executable == 'sim')
+    # merlin1: leader node + 2 buffers + monitor + recorder; merlin3: follower + 2 buffers + ...
+    assert dict(sim.parameters)['expect_subscribers'] == [5, 3, 5, 3, 3]
+    args = next(s for s in specs if s.executable == 'follower').ros_args('f.yaml')
+    assert args[:3] == ['--ros-args', '-r', '__node:=follower'] and 'use_sim_time:=true' in args
+    assert 'use_sim_time:=true' not in sim.ros_args('f.yaml')
+
+
+def test_without_buffers_followers_hear_the_leader_directly():
+    specs = S.node_specs(S.load('no_delay'))
+    assert 'delay_buffer' not in [s.executable for s in specs]
+    f4 = next(s for s in specs if s.executable == 'follower' and s.namespace == '/merlin4')
+    assert dict(f4.remappings) == {'leader/odom': '/merlin3/odom'}
+
+
+def _write(tmp_path, body):
+    p = tmp_path / 'mine.yaml'
+    p.write_text(textwrap.dedent(body))
+    return p
+
+
+BASE = """
+merlin_scenario:
+  ros__parameters: {links: ["a>b"], leader: a}
+/**/sim:
+  ros__parameters: {robots: [a, b]}
+/**/follower:
+  ros__parameters: {k_rho: 0.5, k_alpha: 0.5, d_rho: 0.0, d_alpha: 0.0, mode: p, delay_max: 0.8}
+"""
+
+
+@pytest.mark.parametrize('extra,needle', [
+    ('/**/follower:\n  ros__parameters: {rho_d: -1.0}\n', 'rho_d = -1.0 is outside'),
+    ('/**/delay_buffer:\n  ros__parameters: {delay_min: 0.9}\n', 'must be >= delay_min'),
+    ('/**/leader:\n  ros__parameters: {path: zigzag}\n', "path = 'zigzag' is not one of"),
+])
+def test_bad_values_are_refused_naming_file_value_and_bound(tmp_path, extra, needle):
+    with pytest.raises(S.ScenarioError, match=needle) as exc:
+        S.load(_write(tmp_path, BASE + extra))
+    assert 'mine.yaml' in str(exc.value)
+
+
+@pytest.mark.parametrize('links,needle', [('["a>c"]', "robot 'c' is not in"),
+                                          ('["b>a"]', "leader 'a' cannot also be a follower")])
+def test_bad_topology_is_refused(tmp_path, links, needle):
+    with pytest.raises(S.ScenarioError, match=needle):
+        S.load(_write(tmp_path, BASE.replace('["a>b"]', links)))
+
+
+def _runner(*args):
+    return subprocess.run([sys.executable, '-m', 'merlin', 'scenario', *args],
+                          capture_output=True, text=True, timeout=120)
+
+
+def test_runner_lists_scenarios():
+    out = _runner('--list')
+    assert out.returncode == 0
+    for name in SHIPPED:
+        assert name in out.stdout
+
+
+def test_runner_refuses_unstable_gains_before_starting_anything(tmp_path):
+    p = _write(tmp_path, BASE.replace('k_rho: 0.5', 'k_rho: 2.5'))
+    out = _runner(str(p))
+    assert out.returncode == 2 and 'Traceback' not in out.stderr
+    assert 'k_rho = 2.5' in out.stderr and 'k_rho*T < 1.5708' in out.stderr
+
+
+def test_runner_unknown_scenario_is_a_clear_error():
+    out = _runner('no_such_scenario')
+    assert out.returncode == 2 and "no scenario named 'no_such_scenario'" in out.stderr
+
+
+def test_runner_offline_mode_writes_summary_and_plot(tmp_path):
+    import json
+    out = _runner('v_formation', '--offline', '--json', '--out', str(tmp_path / 'run'))
+    assert out.returncode == 0, out.stderr
+    s = json.loads(out.stdout)
+    row = s['followers']['merlin4']
+    assert set(row) >= {'rho_mean', 'rho_std', 'alpha_mean', 'alpha_std', 'rho_d', 'alpha_d'}
+    assert row['rho_mean'] == pytest.approx(3.5, abs=0.01)
+    assert (tmp_path / 'run' / 'formation.png').stat().st_size > 10000
