@@ -13,9 +13,8 @@ the offline simulator and the ``delay_buffer`` node produce the same delays.
 """
 import heapq
 import math
+import random
 from dataclasses import dataclass
-
-import numpy as np
 
 from merlin_formation.model import check_finite
 
@@ -96,7 +95,8 @@ class PiecewiseConstantDelay:
     def __call__(self, t):
         j = math.floor(t / self.cfg.hold_time)
         if j != self._seg:
-            rng = np.random.default_rng([self.cfg.seed, j & 0xFFFFFFFF, 1])
+            # an integer seed gives the same stream on every platform and version
+            rng = random.Random((self.cfg.seed << 40) ^ (j & 0xFFFFFFFFFF))
             raw = rng.uniform(self.cfg.delay_min, self.cfg.delay_max)
             self._seg, self._val = j, round_up_to_period(raw, self.cfg.ts)
         return self._val
@@ -113,7 +113,7 @@ class DelayLine:
     def __init__(self, cfg):
         self.cfg = cfg
         self.delay = PiecewiseConstantDelay(cfg)
-        self._loss_rng = np.random.default_rng([cfg.seed, 2])
+        self._loss_rng = random.Random((cfg.seed << 40) ^ (1 << 39))
         self._heap = []
         self._n = 0
         self.counts = {'received': 0, 'released': 0, 'lost': 0, 'overflow': 0}

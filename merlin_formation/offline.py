@@ -8,7 +8,7 @@ the ``follower`` node runs; the leader follows its path; all robots are
 integrated exactly with (2.20) under the limits (3.5).  The same scenario
 file drives this simulator and the ROS nodes.
 """
-import math
+import random
 from dataclasses import dataclass
 from typing import Dict
 
@@ -56,7 +56,7 @@ def simulate(scn, duration=None):
     duration = scn.duration if duration is None else duration
     ts, lim = scn.ts, scn.limits
     steps = int(round(duration / ts)) + 1
-    rng = np.random.default_rng([scn.noise_seed, 7])
+    rng = random.Random(scn.noise_seed)   # the same noise stream as the sim node
     sig_xy, sig_th = scn.noise
     true = {r: State(0.0, *scn.initial[r]) for r in scn.robots}
     followers = {f: Follower(scn.followers[f]) for f in order(scn)}
@@ -73,9 +73,9 @@ def simulate(scn, duration=None):
             s = true[r]._replace(t=t)
             log[r][k] = (s.x, s.y, s.theta, s.v, s.omega)
             if sig_xy or sig_th:
-                n = rng.normal(size=3)
-                s = s._replace(x=s.x + sig_xy * n[0], y=s.y + sig_xy * n[1],
-                               theta=s.theta + sig_th * n[2])
+                g = rng.gauss
+                s = s._replace(x=s.x + g(0.0, sig_xy), y=s.y + g(0.0, sig_xy),
+                               theta=s.theta + g(0.0, sig_th))
             meas[r] = s
         inputs = {scn.leader: scn.leader_path.inputs(t)}
         for f, fol in followers.items():

@@ -105,6 +105,18 @@ class Processes:
     def dead(self):
         return [(label, p.returncode) for label, p, _ in self.procs if p.poll() is not None]
 
+    def peak_rss_mb(self):
+        """``{label: VmHWM [MB]}`` of the running processes (Linux /proc)."""
+        out = {}
+        for label, p, _ in self.procs:
+            try:
+                for line in open(f'/proc/{p.pid}/status'):
+                    if line.startswith('VmHWM:'):
+                        out[label] = int(line.split()[1]) / 1024.0
+            except OSError:
+                pass
+        return out
+
     def stop(self, grace=10.0):
         for _, p, _ in self.procs:
             if p.poll() is None:
@@ -123,6 +135,54 @@ class Processes:
         return '\n'.join(text.splitlines()[-n:])
 
 
+FASTDDS_PROFILE = '''<?xml version="1.0" encoding="UTF-8"?>
+<!-- Written by merlin scenario.  With ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST,
+     Fast DDS announces itself to the first 4 participant ports of 127.0.0.1
+     only, so two processes that both started late never discover each other.
+     This widens that range to cover every process of the scenario and keeps
+     shared memory for the data. -->
+<dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <profiles>
+    <transport_descriptors>
+      <transport_descriptor>
+        <transport_id>merlin_udp</transport_id>
+        <type>UDPv4</type>
+        <maxInitialPeersRange>{peers}</maxInitialPeersRange>
+      </transport_descriptor>
+      <transport_descriptor>
+        <transport_id>merlin_shm</transport_id>
+        <type>SHM</type>
+      </transport_descriptor>
+    </transport_descriptors>
+    <participant profile_name="merlin_scenario" is_default_profile="true">
+      <rtps>
+        <userTransports>
+          <transport_id>merlin_shm</transport_id>
+          <transport_id>merlin_udp</transport_id>
+        </userTransports>
+        <useBuiltinTransports>false</useBuiltinTransports>
+      </rtps>
+    </participant>
+  </profiles>
+</dds>
+'''
+
+
+def dds_environment(out, processes):
+    """Give every process a Fast DDS profile that discovers ``processes`` peers on localhost.
+
+    Left alone when the user chose another RMW or their own profile.
+    """
+    rmw = os.environ.get('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')
+    if rmw != 'rmw_fastrtps_cpp' or os.environ.get('FASTRTPS_DEFAULT_PROFILES_FILE') \
+            or os.environ.get('FASTDDS_DEFAULT_PROFILES_FILE'):
+        return None
+    path = (out / 'fastdds_profile.xml').resolve()
+    path.write_text(FASTDDS_PROFILE.format(peers=max(32, 2 * processes + 8)))
+    os.environ['FASTRTPS_DEFAULT_PROFILES_FILE'] = str(path)
+    return path
+
+
 def run_ros(scn, args, out):
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
@@ -136,6 +196,7 @@ def run_ros(scn, args, out):
     specs = S.node_specs(scn, summary_file=summary_file,
                          sim_overrides=(('rate', float(args.rate)),),
                          extra_subscribers=1 if record else 0)
+    dds_environment(out, len(specs) + 1)
     rclpy.init(args=[])
     procs = Processes(out)
     rec = None
@@ -165,6 +226,7 @@ def run_ros(scn, args, out):
                     + (f'  ({rtf:.1f}x real time)' if rtf else '  (waiting for discovery)'))
         rtf = rec.real_time_factor()
         wall = rec.wall_elapsed()
+        rss = procs.peak_rss_mb()
     finally:
         procs.stop()
         if rec is not None:
@@ -176,6 +238,7 @@ def run_ros(scn, args, out):
     summary = json.loads(summary_file.read_text())
     summary['real_time_factor'] = rtf
     summary['wall_time'] = wall
+    summary['peak_rss_mb'] = rss
     summary['recorded'] = rec.counts() if record else {}
     if record:
         summary['bag'] = str(out / 'bag')

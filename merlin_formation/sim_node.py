@@ -13,9 +13,9 @@ lets a whole formation run faster than real time and stay correct.  A
 robot whose command is older than ``cmd_timeout`` (sim time) is stopped,
 as MERLIN's on-board safety does.
 """
+import random
 import time
 
-import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import TwistStamped
 from nav_msgs.msg import Odometry
@@ -69,7 +69,7 @@ class SimNode(Node):
         self.start_timeout = values['start_timeout']
         self.created = time.monotonic()
         self.noise = (values['noise_xy'], values['noise_theta'])
-        self.rng = np.random.default_rng([values['seed'], 11])
+        self.rng = random.Random(values['seed'])
         self.robots = []
         for name in values['robots']:
             pose = declare(self, f'{name}.initial_pose', [0.0, 0.0, 0.0],
@@ -182,8 +182,8 @@ class SimNode(Node):
         for r in self.robots:
             s = r.state._replace(t=self.t)
             if sxy or sth:
-                n = self.rng.normal(size=3)
-                s = s._replace(x=s.x + sxy * n[0], y=s.y + sxy * n[1], theta=s.theta + sth * n[2])
+                g = self.rng.gauss
+                s = s._replace(x=s.x + g(0.0, sxy), y=s.y + g(0.0, sxy), theta=s.theta + g(0.0, sth))
             r.pub.publish(state_to_odom(s, r.odom))
         self.waiting_since = time.monotonic()
         if self.k % max(1, int(round(1.0 / self.ts))) == 0:

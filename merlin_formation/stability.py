@@ -48,6 +48,9 @@ SNAP = 32.0 * np.finfo(float).eps
 #: Number of Lambert-W branches used to seed the complex roots.
 N_BRANCHES = 12
 
+#: Branch iterations before Newton takes over.
+FIXED_POINT_ITERS = 8
+
 _E2 = math.exp(-2.0)
 
 
@@ -192,46 +195,46 @@ def _critical_points(d):
 
 
 def _real_roots(kap, d):
-    """Real roots of (3.22) as ``[(a, multiplicity)]``, solving ``Psi(a) = kT``."""
+    """Real roots of (3.22) as ``[(a, multiplicity)]``, solving ``Psi(a) = kT``.
+
+    ``Psi`` is monotone between its critical points, so each piece holds at
+    most one root, bracketed and found by :func:`scipy.optimize.brentq`.  A
+    critical point where ``Psi = kT`` (to :data:`SNAP`) is a double root
+    (triple at the inflection ``d = -e^-2``, ``a = -2``).
+    """
     crit, inflection = _critical_points(d)
-    roots = []
-    for c in crit:
-        dev = kap - psi(c, d)
-        if abs(dev) <= SNAP * max(1.0, abs(kap)):
-            roots.append((c, 3 if inflection else 2))
-    if roots:
-        snapped = roots[0][0]
-    else:
-        snapped = None
-    breaks = [] if inflection else list(crit)
-    edges = [-math.inf] + breaks + [math.inf]
+    roots = [(c, 3 if inflection else 2) for c in crit
+             if abs(kap - psi(c, d)) <= SNAP * max(1.0, abs(kap))]
 
     def f(a):
-        return psi(a, d) - kap
+        return d * a - a * math.exp(min(a, 700.0)) - kap   # Psi(a) - kT
 
+    def sign_at(a):
+        if a == math.inf:
+            return -1.0                                      # Psi(+inf) = -inf
+        if a == -math.inf:                                   # Psi ~ d a, or -a e^a -> 0+
+            return -math.copysign(1.0, d) if d != 0.0 else -math.copysign(1.0, kap)
+        return math.copysign(1.0, f(a))
+
+    def finite(a, towards, s):
+        step = 1.0                                           # walk out until f has sign s
+        while True:
+            b = towards + math.copysign(step, a)
+            if math.copysign(1.0, f(b)) == s:
+                return b
+            towards, step = b, 2.0 * step
+
+    edges = [-math.inf] + ([] if inflection else list(crit)) + [math.inf]
     for lo, hi in zip(edges[:-1], edges[1:]):
-        lo_f = lo if math.isfinite(lo) else (hi if math.isfinite(hi) else 0.0) - 1.0
-        hi_f = hi if math.isfinite(hi) else (lo if math.isfinite(lo) else 0.0) + 1.0
-        step = 1.0
-        while not math.isfinite(lo) and f(lo_f) * f(hi_f) > 0.0 and step < 1e4:
-            lo_f -= step
-            step *= 2.0
-        step = 1.0
-        while not math.isfinite(hi) and f(lo_f) * f(hi_f) > 0.0 and step < 1e3:
-            hi_f += step
-            step *= 2.0
-        flo, fhi = f(lo_f), f(hi_f)
-        if flo == 0.0:
-            r = lo_f
-        elif fhi == 0.0:
-            r = hi_f
-        elif flo * fhi < 0.0:
-            r = optimize.brentq(f, lo_f, hi_f, xtol=1e-15, rtol=4 * np.finfo(float).eps)
-        else:
+        s_lo, s_hi = sign_at(lo), sign_at(hi)
+        if s_lo == s_hi:
             continue
-        if snapped is not None and abs(r - snapped) < 1e-6:
-            continue                         # the same (multiple) root
-        if all(abs(r - q) > 1e-12 for q, _ in roots):
+        if not math.isfinite(lo):
+            lo = finite(lo, hi if math.isfinite(hi) else 0.0, s_lo)
+        if not math.isfinite(hi):
+            hi = finite(hi, lo, s_hi)
+        r = optimize.brentq(f, lo, hi, xtol=1e-15, rtol=4 * np.finfo(float).eps)
+        if all(abs(r - q) > (1e-6 if mq > 1 else 1e-13) * (1.0 + abs(q)) for q, mq in roots):
             roots.append((r, 1))
     return roots
 
@@ -296,14 +299,11 @@ def _roots_normalized(kap, d, n_branches=N_BRANCHES):
         ok = np.isfinite(z) & (_residual(z, kap, 0.0) < 1e-10)
         return _sort_roots(base + [(complex(zz), 1) for zz in z[ok]])
     # neutral case
+    n = n[n >= 0]
     z = lambertw(-kap + 0j, n)
     with np.errstate(all='ignore'):
-        for _ in range(60):
-            z_new = lambertw(d * z - kap, n)
-            done = np.nanmax(np.abs(z_new - z)) < 1e-6
-            z = z_new
-            if done:
-                break
+        for _ in range(FIXED_POINT_ITERS):
+            z = lambertw(d * z - kap, n)
     crit_pts, inflection = _critical_points(d)
     seeds = _complex_seeds(kap, d, [(c, inflection) for c in crit_pts])
     z = _newton(np.concatenate([z, seeds]), kap, d)
@@ -454,7 +454,7 @@ def _count_right(kap, d, sigma, step=0.1, max_rounds=40):
     z = _box_path(sigma, float(X[0]), float(Y[0]), step)
     for _ in range(max_rounds):
         G = g(z, kap, d)
-        if np.min(np.abs(G)) < 1e-13 * (1.0 + abs(kap)):
+        if not np.all(np.isfinite(G) & (G != 0.0)):
             raise ArithmeticError(f'a root lies on the line Re z = {sigma}: count undefined')
         inc = np.angle(G[1:] / G[:-1])
         big = np.nonzero(np.abs(inc) > np.pi / 4)[0]
@@ -738,51 +738,49 @@ def _simpson_matrix(m):
     return cumulative_simpson(np.eye(m + 1), dx=1.0, axis=0, initial=0.0)
 
 
-def _method_of_steps(rate, x0, T, n_delays, m, stop=None, check_every=20):
-    """Integrate ``x'(t) = rate(x(t-T), x'(t-T))`` from the constant history ``x0``.
+def _method_of_steps(rate, x0, T, m, n_delays, stop=None, record=False, check_every=20):
+    """Integrate ``x'(t) = rate(x(t-T), x'(t-T))`` from the constant history ``x = x0``, ``x' = 0``.
 
-    The right-hand side only involves delayed values, so on each delay
-    interval ``x`` is a cumulative quadrature of known data (method of
-    steps).  ``x0`` may be an array (one trajectory per entry).  Returns
-    ``(t, x, v)`` on the last interval (``m + 1`` points); ``stop(x, v)``, if
-    given, ends the run early when it returns True for every trajectory.
+    Both equations integrated here, (3.20) and (3.41), have a right-hand side
+    that only involves delayed values, so on each delay interval ``x`` is a
+    cumulative quadrature of known data (the method of steps), done with
+    cumulative Simpson on ``m + 1`` points.  Derivative jumps at ``t = jT``
+    (which a neutral equation keeps) fall on interval ends.
+
+    ``x0`` may be an array (one trajectory per entry) and ``T`` an array
+    broadcasting against it.  ``stop(x)`` ends the run early when it returns
+    True.  Returns ``x`` on the last interval, or with ``record`` the whole
+    solution on ``[0, n_delays T]`` (``n_delays m + 1`` points).
     """
-    x0 = np.asarray(x0, float)
-    T = np.asarray(T, float)
-    W = _simpson_matrix(m) * (T[..., None, None] / m if T.ndim else T / m)
-    x = np.repeat(x0[..., None], m + 1, axis=-1)
+    W = _simpson_matrix(m) * (np.asarray(T, float)[..., None, None] / m)
+    x = np.repeat(np.asarray(x0, float)[..., None], m + 1, axis=-1)
     v = np.zeros_like(x)
+    out = [x[..., :1]]
     for j in range(n_delays):
         v = rate(x, v)
         x = x[..., -1:] + (v[..., None, :] @ W)[..., 0, :]
-        if stop is not None and j % check_every == check_every - 1 and stop(x, v):
+        if record:
+            out.append(x[..., 1:])
+        if stop is not None and j % check_every == check_every - 1 and stop(x):
             break
-    return j + 1, x, v
+    return np.concatenate(out, axis=-1) if record else x
 
 
 def simulate_pd(k, d, T, t_end, m=64, x0=1.0):
     """Solution of the PD loop (3.20) ``x' = -k x(t-T) + d x'(t-T)``, history ``x = x0``, ``x' = 0``.
 
-    Method of steps with cumulative Simpson (:func:`scipy.integrate.cumulative_simpson`),
-    ``m`` points per delay, so the derivative jumps at ``t = jT`` (which a
-    neutral equation keeps) fall on the grid.
+    Method of steps (:func:`scipy.integrate.cumulative_simpson`, ``m`` points
+    per delay): an independent time-domain check of the characteristic roots.
 
     Returns
     -------
     t, x : ndarray
-        Time [s] and solution on ``[0, t_end]``.
+        Time [s] and solution on ``[0, t_end]`` (rounded up to whole delays).
     """
     k, d, T = _check_kdT(k, d, T, positive_T=True)
     n = int(math.ceil(check_finite('t_end', t_end) / T))
-    W = _simpson_matrix(m) * (T / m)
-    x = np.full(m + 1, float(x0))
-    v = np.zeros(m + 1)
-    xs = [x[:1]]
-    for _ in range(n):
-        v = -k * x + d * v                                  # Eq. (3.20)
-        x = x[-1] + v @ W
-        xs.append(x[1:])
-    return np.arange(n * m + 1) * (T / m), np.concatenate(xs)
+    x = _method_of_steps(lambda x, v: -k * x + d * v, x0, T, m, n, record=True)  # Eq. (3.20)
+    return np.arange(x.size) * (T / m), x
 
 
 # --------------------------------------------------------------------------
@@ -935,9 +933,8 @@ def _attracted(nu, T, n_initial, m, tol, t_scale):
         return -np.sin(x) - nu_b[..., None]    # Eq. (3.41) with M = -1, N = nu
 
     n_delays = int(math.ceil(np.max(t_scale / T)))
-    T_b = np.broadcast_to(T[..., None], nu_b.shape)
-    _, x, _ = _method_of_steps(rate, np.broadcast_to(c, nu_b.shape), T_b, n_delays, m,
-                               stop=lambda x, v: bool(np.all(dist(x) < tol)))
+    x = _method_of_steps(rate, np.broadcast_to(c, nu_b.shape), T[..., None], m, n_delays,
+                         stop=lambda x: bool(np.all(dist(x) < tol)))
     return np.all(dist(x) < tol, axis=-1)
 
 
@@ -1012,10 +1009,5 @@ def simulate_internal(M, N, T, c, t_end, m=32):
     if T == 0.0:
         raise ValueError('delay T must be > 0 s for the method of steps')
     n = int(math.ceil(check_finite('t_end', t_end) / T))
-    W = _simpson_matrix(m) * (T / m)
-    x = np.full(m + 1, check_finite('c', c))
-    xs = [x[:1]]
-    for _ in range(n):
-        x = x[-1] + (M * np.sin(x) - N) @ W                 # Eq. (3.41)
-        xs.append(x[1:])
-    return np.arange(n * m + 1) * (T / m), np.concatenate(xs)
+    x = _method_of_steps(_internal_rate(M, N), check_finite('c', c), T, m, n, record=True)
+    return np.arange(x.size) * (T / m), x
