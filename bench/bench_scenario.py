@@ -10,7 +10,9 @@ Targets: >= 5x real time with 1 leader + 4 followers (results still correct),
 tolerance of test_ros_formation.py (mean rho 1 cm, mean alpha 0.5 deg).  The
 1 + 4 run is the main job exactly as users start it (with MCAP recording);
 the 1 + 20 run is a generated scenario (a two-level tree on a straight leader
-path), run both with and without recording.
+path), run both with and without recording.  The free-running runs drop the
+lockstep and let /clock run at a fixed rate, to show where that stops being
+correct.
 """
 import argparse
 import json
@@ -99,13 +101,18 @@ def report(label, got, scenario):
 
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument('--only', choices=['4', '20'])
+    ap.add_argument('--only', choices=['4', '20', 'free'])
     a = ap.parse_args()
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     tmp = Path(tempfile.mkdtemp(prefix='merlin-bench-'))
     if a.only in (None, '4'):
         report('1 leader + 4 followers (v_formation, recording)',
                run('v_formation', tmp / 'v4'), 'v_formation')
+    if a.only in (None, 'free'):
+        for rate in (2.0, 5.0, 10.0):
+            report(f'1 leader + 4 followers, free-running clock at {rate:g}x',
+                   run('v_formation', tmp / f'free{rate:g}', '--free-run', '--rate', str(rate)),
+                   'v_formation')
     if a.only in (None, '20'):
         y = tree_20(tmp / 'tree20.yaml')
         report('1 leader + 20 followers (no recording)', run(y, tmp / 't20n', '--no-record'), y)

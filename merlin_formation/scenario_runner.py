@@ -38,6 +38,8 @@ def parse_args(argv):
     ap.add_argument('--duration', type=float, help='override the duration [s of sim time]')
     ap.add_argument('--rate', type=float, default=0.0,
                     help='sim seconds per wall second; 0 = as fast as lockstep allows (default)')
+    ap.add_argument('--free-run', action='store_true',
+                    help='free-running clock at --rate instead of lockstep (needs --rate > 0)')
     ap.add_argument('--offline', action='store_true',
                     help='run the offline simulator instead of ROS nodes')
     ap.add_argument('--no-record', action='store_true', help='do not write the MCAP bag')
@@ -194,7 +196,8 @@ def run_ros(scn, args, out):
     summary_file = out / 'summary.json'
     record = not args.no_record
     specs = S.node_specs(scn, summary_file=summary_file,
-                         sim_overrides=(('rate', float(args.rate)),),
+                         sim_overrides=(('rate', float(args.rate)),
+                                        ('lockstep', not args.free_run)),
                          extra_subscribers=1 if record else 0)
     dds_environment(out, len(specs) + 1)
     rclpy.init(args=[])
@@ -271,6 +274,8 @@ def main(args=None):
         scn = S.load(a.scenario)
         if a.duration is not None and not a.duration > scn.ts:
             raise S.ScenarioError(f'--duration {a.duration} must be > ts = {scn.ts} s')
+        if a.rate < 0 or (a.free_run and not a.rate > 0):
+            raise S.ScenarioError(f'--rate {a.rate} must be >= 0, and > 0 with --free-run')
         check(scn)
     except S.ScenarioError as exc:
         sys.stderr.write(f'merlin scenario: {exc}\n')
