@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 from typing import NamedTuple
 
 from merlin_formation.history import StateHistory
-from merlin_formation.model import (Limits, check_finite, formation_outputs,
+from merlin_formation.model import (Limits, finite_errors, formation_outputs,
                                     formation_rates, saturate, wrap, yaw_rate)
 
 MODES = ('uncompensated', 'p', 'pd')
@@ -137,12 +137,7 @@ class FollowerConfig:
 
 def validate_follower(cfg):
     """Return a list of error strings (empty = valid), each naming value and bound."""
-    errors = []
-    for name in ('rho_d', 'alpha_d', 'delay_max', 'leader_timeout', 'rho_min', 'eps'):
-        try:
-            check_finite(name, getattr(cfg, name))
-        except ValueError as exc:
-            errors.append(str(exc))
+    errors = finite_errors(cfg, ('rho_d', 'alpha_d', 'delay_max', 'leader_timeout', 'rho_min', 'eps'))
     if errors:
         return errors
     if cfg.mode not in MODES:

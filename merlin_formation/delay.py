@@ -16,7 +16,7 @@ import math
 import random
 from dataclasses import dataclass
 
-from merlin_formation.model import check_finite
+from merlin_formation.model import finite_errors
 
 
 def round_up_to_period(delay, ts):
@@ -56,12 +56,7 @@ class DelayConfig:
 
 def validate_delay(cfg):
     """Return error strings (empty = valid), each naming the value and its bound."""
-    errors = []
-    for name in ('delay_min', 'delay_max', 'hold_time', 'ts', 'loss'):
-        try:
-            check_finite(name, getattr(cfg, name))
-        except ValueError as exc:
-            errors.append(str(exc))
+    errors = finite_errors(cfg, ('delay_min', 'delay_max', 'hold_time', 'ts', 'loss'))
     if errors:
         return errors
     if cfg.delay_min < 0.0:

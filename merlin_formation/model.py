@@ -41,6 +41,17 @@ def check_finite(name, value):
     return float(value)
 
 
+def finite_errors(obj, names):
+    """Error strings for the attributes ``names`` of ``obj`` that are not finite reals."""
+    errors = []
+    for name in names:
+        try:
+            check_finite(name, getattr(obj, name))
+        except ValueError as exc:
+            errors.append(str(exc))
+    return errors
+
+
 @dataclass(frozen=True)
 class Limits:
     """Vehicle geometry and the actuator limits of (3.5).

@@ -6,7 +6,7 @@ the ``leader`` node and the offline simulator both drive the leader with it.
 import math
 from dataclasses import dataclass
 
-from merlin_formation.model import check_finite, yaw_rate
+from merlin_formation.model import finite_errors, yaw_rate
 
 PATHS = ('straight', 'circle', 'straight_turn_straight', 'stop')
 
@@ -70,12 +70,7 @@ class LeaderPath:
 
 def validate_path(p):
     """Error strings for a :class:`LeaderPath` (empty = valid)."""
-    errors = []
-    for name in ('v', 'beta', 't_start', 't_straight', 'turn_angle', 'wheelbase'):
-        try:
-            check_finite(name, getattr(p, name))
-        except ValueError as exc:
-            errors.append(str(exc))
+    errors = finite_errors(p, ('v', 'beta', 't_start', 't_straight', 'turn_angle', 'wheelbase'))
     if errors:
         return errors
     if p.kind not in PATHS:
