@@ -19,19 +19,23 @@ class StartupError(Exception):
 
 
 def run(node_factory, args=None):
-    """Run one node the demo_nodes_py way; return a process exit code.
+    """Run one node (or several) the demo_nodes_py way; return a process exit code.
 
-    A :class:`StartupError` raised while the node is being built (bad
-    parameters, gains outside the stability region, ...) is logged as one
-    clear line and gives exit code 2, never a traceback.
+    ``node_factory()`` returns a node or a list of nodes that share the
+    process and one SingleThreadedExecutor.  A :class:`StartupError` raised
+    while they are built (bad parameters, gains outside the stability
+    region, ...) is logged as one clear line and gives exit code 2, never a
+    traceback.
     """
     rclpy.init(args=args)
-    node = None
+    nodes = []
     code = 0
     try:
-        node = node_factory()
+        made = node_factory()
+        nodes = list(made) if isinstance(made, (list, tuple)) else [made]
         executor = SingleThreadedExecutor()
-        executor.add_node(node)
+        for node in nodes:
+            executor.add_node(node)
         executor.spin()
     except StartupError as exc:
         sys.stderr.write(f'[merlin] refused to start: {exc}\n')
@@ -39,7 +43,7 @@ def run(node_factory, args=None):
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        if node is not None:
+        for node in nodes:
             closer = getattr(node, 'close', None)
             if closer is not None:
                 closer()
@@ -69,6 +73,12 @@ def declare(node, name, default, description, unit=None, low=None, high=None,
             and low is not None and high is not None:
         desc.integer_range = [IntegerRange(from_value=int(low), to_value=int(high), step=0)]
     return node.declare_parameter(name, default, desc).value
+
+
+def refuse_live_changes(node, what):
+    """Refuse every live parameter change of ``node`` with a reason (fixed at start)."""
+    reason = f'{what} parameters are fixed at start; restart {what} to change them'
+    node.add_on_set_parameters_callback(lambda changes: set_result(reason))
 
 
 def params_dict(node, names):

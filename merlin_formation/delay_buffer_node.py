@@ -6,11 +6,15 @@ message for its own delay: drawn in ``[delay_min, delay_max]``, held for
 unchanged (rule 4), so the receiver measures the delay.  Messages can be
 dropped with probability ``loss`` (seeded); every drop is counted and
 reported on ``/diagnostics``.  One node per link; several can share a
-process.
+process: give ``--link NAMESPACE:INPUT:OUTPUT`` once per link.
 
     ros2 run merlin delay_buffer --ros-args --params-file config/v_formation.yaml \\
         -r __ns:=/merlin2 -r input:=/merlin1/odom -r output:=/merlin2/leader/odom
+    ros2 run merlin delay_buffer --link /merlin2:/merlin1/odom:/merlin2/leader/odom \\
+        --link /merlin3:/merlin1/odom:/merlin3/leader/odom --ros-args --params-file f.yaml
 """
+import sys
+
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
@@ -23,8 +27,12 @@ from merlin_formation.delay import DelayLine
 
 class DelayBufferNode(Node):
 
-    def __init__(self):
-        super().__init__('delay_buffer')
+    def __init__(self, namespace=None, remap=None):
+        kw = {}
+        if namespace is not None:
+            kw = {'namespace': namespace, 'cli_args': ['--ros-args'] + [
+                a for src, dst in (remap or {}).items() for a in ('-r', f'{src}:={dst}')]}
+        super().__init__('delay_buffer', **kw)
         values = declare_table(self, P.DELAY_BUFFER)
         try:
             cfg = P.delay_config(values)
@@ -73,8 +81,36 @@ class DelayBufferNode(Node):
             f'{k}={v}' for k, v in self.line.counts.items()) + f', pending={len(self.line)}')
 
 
+def parse_links(argv):
+    """Split ``--link NS:INPUT:OUTPUT`` options off ``argv``; ``ValueError`` names a bad one."""
+    links, rest, it = [], [], iter(argv)
+    for a in it:
+        if a == '--ros-args':
+            rest.append(a)
+            rest.extend(it)
+            break
+        if a != '--link':
+            rest.append(a)
+            continue
+        spec = next(it, '')
+        parts = spec.split(':')
+        if len(parts) != 3 or not all(parts):
+            raise ValueError(f"--link '{spec}' must be NAMESPACE:INPUT:OUTPUT")
+        links.append(tuple(parts))
+    return links, rest
+
+
 def main(args=None):
-    return run(DelayBufferNode, args)
+    argv = list(sys.argv if args is None else args)
+    try:
+        links, argv = parse_links(argv)
+    except ValueError as exc:
+        sys.stderr.write(f'delay_buffer: {exc}\n')
+        return 2
+    if not links:
+        return run(DelayBufferNode, argv)
+    return run(lambda: [DelayBufferNode(ns, {'input': i, 'output': o}) for ns, i, o in links],
+               argv)
 
 
 if __name__ == '__main__':

@@ -18,7 +18,8 @@ from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
 
-from merlin.ros_util import (StartupError, declare_table, diag_values, odom_to_state, run)
+from merlin.ros_util import (StartupError, declare_table, diag_values, odom_to_state,
+                             refuse_live_changes, run)
 from merlin_formation import params as P
 from merlin_formation.history import StateHistory
 from merlin_formation.model import formation_outputs
@@ -67,6 +68,7 @@ class MonitorNode(Node):
             self.create_subscription(DiagnosticArray, f'/{f}/formation',
                                      lambda m, f=f: self.on_formation(f, m), 10)
         self.t = 0.0
+        refuse_live_changes(self, 'monitor')
         if values['period'] > 0.0:
             self.create_timer(values['period'], self.print_table)
 

@@ -24,7 +24,8 @@ from rclpy.qos import QoSProfile
 from rosgraph_msgs.msg import Clock
 
 from merlin.ros_util import (StartupError, declare, declare_table, diag_array, diag_status,
-                             sec_to_stamp, stamp_to_sec, state_to_odom, run)
+                             refuse_live_changes, run, sec_to_stamp, stamp_to_sec,
+                             state_to_odom)
 from merlin_formation import params as P
 from merlin_formation.model import State, saturate, steering_from_yaw_rate, step
 
@@ -93,6 +94,7 @@ class SimNode(Node):
         self.wall0 = None
         self.counts = {'steps': 0, 'lockstep_timeouts': 0, 'stale_stops': 0,
                        'commands': 0, 'commands_old': 0}
+        refuse_live_changes(self, 'sim')
         self.create_timer(0.05, self.poll)
         if self.rate > 0.0:
             self.create_timer(self.ts / self.rate, self.tick)

@@ -735,7 +735,7 @@ def rightmost_curve(kT, d):
 
 def _simpson_matrix(m):
     """``W`` with ``(f @ W)[j] = int_0^{t_j} f`` (cumulative Simpson on ``m+1`` points, unit step)."""
-    return cumulative_simpson(np.eye(m + 1), dx=1.0, axis=0, initial=0.0)
+    return cumulative_simpson(np.eye(m + 1), dx=1.0, axis=0, initial=0.0).T
 
 
 def _method_of_steps(rate, x0, T, m, n_delays, stop=None, record=False, check_every=20):
