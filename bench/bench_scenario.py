@@ -97,6 +97,14 @@ def report(label, got, scenario):
           f'{math.degrees(d_alpha):.3f} deg -> {"correct" if ok else "NOT within tolerance"}; '
           f'peak RSS per process: max {rss[worst]:.1f} MB ({worst}), '
           f'median {sorted(rss.values())[len(rss) // 2]:.1f} MB')
+    cpu = {}
+    for label, sec in got['cpu_seconds'].items():
+        kind = label.rsplit('_', 1)[-1] if '_' in label else label
+        kind = 'delay_buffer' if label.endswith('delay_buffer') else kind
+        cpu.setdefault(kind, []).append(sec)
+    print('    CPU seconds per process: ' + ', '.join(
+        f'{k} {sum(v) / len(v):.1f}' + (f' (x{len(v)})' if len(v) > 1 else '')
+        for k, v in sorted(cpu.items())))
 
 
 def main():

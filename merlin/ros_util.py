@@ -176,6 +176,37 @@ def diag_array(t, statuses):
     return msg
 
 
+class DiagReport:
+    """One reusable ``DiagnosticArray`` with a single status, updated in place.
+
+    Cheaper than building a fresh message per control step (the key/value
+    objects are kept; only their strings change).
+    """
+
+    def __init__(self, name, hardware_id=''):
+        from diagnostic_msgs.msg import DiagnosticArray
+        self.msg = DiagnosticArray()
+        self.status = diag_status(name, 0, '', {}, hardware_id)
+        self.msg.status = [self.status]
+        self._kv = {}
+
+    def update(self, t, level, message, values):
+        from diagnostic_msgs.msg import KeyValue
+        sec_to_stamp(t, self.msg.header.stamp)
+        self.status.level = level
+        self.status.message = message
+        new = False
+        for k, v in values.items():
+            kv = self._kv.get(k)
+            if kv is None:
+                kv = self._kv[k] = KeyValue(key=str(k))
+                new = True
+            kv.value = repr(float(v)) if isinstance(v, float) else str(v)
+        if new:
+            self.status.values = list(self._kv.values())
+        return self.msg
+
+
 def diag_values(status):
     """``{key: value}`` of a DiagnosticStatus, numbers parsed back to float."""
     out = {}

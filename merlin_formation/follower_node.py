@@ -15,8 +15,8 @@ from geometry_msgs.msg import TwistStamped
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
 
-from merlin.ros_util import (StartupError, declare_table, diag_array, diag_status, fill_cmd,
-                             now_sec, odom_to_state, run, set_result, updated)
+from merlin.ros_util import (DiagReport, StartupError, declare_table, fill_cmd, now_sec,
+                             odom_to_state, run, set_result, updated)
 from merlin_formation import params as P
 from merlin_formation.control import Follower
 
@@ -59,6 +59,7 @@ class FollowerNode(Node):
         self.last_own_wall = None
         self.watchdog_stopped = False
         self.cmd = TwistStamped()
+        self.diag = DiagReport(self.get_fully_qualified_name(), self.get_namespace())
         self.pub_cmd = self.create_publisher(TwistStamped, 'cmd_vel', 10)
         self.pub_form = self.create_publisher(DiagnosticArray, 'formation', 10)
         self.create_subscription(Odometry, 'leader/odom', self.on_leader, 50)
@@ -123,9 +124,7 @@ class FollowerNode(Node):
         values.update(self.follower.counts)
         values['own_out_of_order'] = self.follower.history.out_of_order
         text = 'tracking' if cmd.status == 'ok' else 'stopped: ' + WHY[cmd.status]
-        self.pub_form.publish(diag_array(cmd.t, [diag_status(
-            self.get_fully_qualified_name(), level, text, values,
-            hardware_id=self.get_namespace())]))
+        self.pub_form.publish(self.diag.update(cmd.t, level, text, values))
 
     def close(self):
         c = self.follower.counts

@@ -107,15 +107,17 @@ class Processes:
     def dead(self):
         return [(label, p.returncode) for label, p, _ in self.procs if p.poll() is not None]
 
-    def peak_rss_mb(self):
-        """``{label: VmHWM [MB]}`` of the running processes (Linux /proc)."""
+    def usage(self):
+        """``{label: (VmHWM [MB], CPU [s])}`` of the running processes (Linux /proc)."""
         out = {}
+        tick = os.sysconf('SC_CLK_TCK')
         for label, p, _ in self.procs:
             try:
-                for line in open(f'/proc/{p.pid}/status'):
-                    if line.startswith('VmHWM:'):
-                        out[label] = int(line.split()[1]) / 1024.0
-            except OSError:
+                rss = next(int(line.split()[1]) / 1024.0 for line in open(f'/proc/{p.pid}/status')
+                           if line.startswith('VmHWM:'))
+                stat = open(f'/proc/{p.pid}/stat').read().rsplit(')', 1)[1].split()
+                out[label] = (rss, (int(stat[11]) + int(stat[12])) / tick)
+            except (OSError, StopIteration, IndexError, ValueError):
                 pass
         return out
 
@@ -229,7 +231,7 @@ def run_ros(scn, args, out):
                     + (f'  ({rtf:.1f}x real time)' if rtf else '  (waiting for discovery)'))
         rtf = rec.real_time_factor()
         wall = rec.wall_elapsed()
-        rss = procs.peak_rss_mb()
+        usage = procs.usage()
     finally:
         procs.stop()
         if rec is not None:
@@ -241,7 +243,8 @@ def run_ros(scn, args, out):
     summary = json.loads(summary_file.read_text())
     summary['real_time_factor'] = rtf
     summary['wall_time'] = wall
-    summary['peak_rss_mb'] = rss
+    summary['peak_rss_mb'] = {k: v[0] for k, v in usage.items()}
+    summary['cpu_seconds'] = {k: v[1] for k, v in usage.items()}
     summary['recorded'] = rec.counts() if record else {}
     if record:
         summary['bag'] = str(out / 'bag')

@@ -35,7 +35,7 @@ from scipy.integrate import cumulative_simpson
 from scipy.special import lambertw
 
 from merlin_formation import gains
-from merlin_formation.model import check_finite
+from merlin_formation.model import check_finite, wrap
 
 #: Relative tolerance (in units of the parameters) within which a point is
 #: taken to *be* a degenerate point (Lambert-W branch point, Lemma 3.2
@@ -369,8 +369,13 @@ def rightmost_root(k, d, T):
           attains it, that root is returned (the real one when several share
           the real part, e.g. the Lemma 3.2 points); otherwise
           ``complex(ln|d|/T, pi/T)`` -- the supremum, with the imaginary
-          part of the first member of the chain ``e^{sT} ~ d < 0``
-          (this case occurs only for ``d < 0``, ``kT < 2 d ln|d|``).
+          part of the first member of the chain ``e^{sT} ~ d < 0``.  For
+          real gains the supremum is in fact always attained: since
+          ``Psi(ln|d|) = 2 d ln|d|``, ``kT < 2 d ln|d|`` puts a real root
+          right of ``ln|d|``, and for ``kT > 2 d ln|d|`` (always when
+          ``d > 0``) the chain approaches ``ln|d|`` from the right
+          (``Re z_n - ln|d| ~ kT (kT - 2 d ln|d|) / (2 d^2 Im(z_n)^2)``);
+          the fallback only guards against numerical failure.
         * ``T == 0``: ``-k / (1 - d)``.
 
     Notes
@@ -528,7 +533,10 @@ def verify_rightmost(k, d, T, count=6, margin=1e-6):
     Every listed root must have a relative residual below 1e-9, the
     argument-principle count right of ``supremum + margin/T`` must be zero,
     and right of ``supremum - margin/T`` it must be at least the multiplicity
-    of the rightmost root (when that line is right of the chain).
+    of the rightmost root (when that line is right of the chain).  Next to a
+    multiple root ``g`` is too flat to count on a line ``1e-6`` away; the
+    offset then grows tenfold, up to ``1000 margin`` (reported in
+    ``RootReport.margin``).
 
     Returns
     -------
@@ -541,16 +549,24 @@ def verify_rightmost(k, d, T, count=6, margin=1e-6):
     listed = np.array(roots[:count])
     res = float(np.max(_residual(listed, kap, d))) if listed.size else 0.0
     L = math.log(abs(d)) if d != 0.0 else -math.inf
-    n_right = _count_right(kap, d, z.real + margin)
-    n_near = None
-    if z.real - margin > L and attained:
+    for off in margin * 10.0 ** np.arange(4):
+        # near a multiple root g is flat (|g| ~ off^m rounds to 0): widen the offset
         try:
-            n_near = _count_right(kap, d, z.real - margin)
+            n_right = _count_right(kap, d, z.real + off)
+            break
+        except ArithmeticError:
+            continue
+    else:
+        raise ArithmeticError(f'argument-principle count failed near Re z = {z.real}')
+    n_near = None
+    if z.real - off > L and attained:
+        try:
+            n_near = _count_right(kap, d, z.real - off)
         except ArithmeticError:
             n_near = None
     ok = res < 1e-9 and n_right == 0 and (n_near is None or n_near >= max(m, 1))
     return RootReport(k, d, T, complex(z.real / T, z.imag / T), z.real / T, attained, m,
-                      L / T, tuple(listed / T), res, margin / T, n_right, n_near, bool(ok))
+                      L / T, tuple(listed / T), res, off / T, n_right, n_near, bool(ok))
 
 
 def root_count_chart(kT, d, sigma=0.0, step=0.1):
@@ -907,6 +923,15 @@ def internal_equilibria(M, N, T):
     M_hat = M * math.cos(sigma)                # = sgn(M) sqrt(M^2 - N^2) [1/s]
     return '|M|>|N|', [_local('x1', sigma, M_hat, T),                 # Eq. (3.44)
                        _local('x2', math.pi - sigma, -M_hat, T)]
+
+
+def heading_offset(x):
+    """Follower-minus-leader heading ``theta_F - theta_L`` [rad] at ``x`` of (3.41).
+
+    On the zero dynamics ``alpha = alpha_d``, so ``x = phi - alpha_d =
+    theta_F - theta_L + pi`` by (3.1); the result is wrapped to ``[-pi, pi)``.
+    """
+    return wrap(x - math.pi)
 
 
 def _internal_rate(M, N):
