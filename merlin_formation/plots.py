@@ -25,8 +25,10 @@ def plot_formation(path, title, paths, series, desired, settle_time=None):
     ax_xy = fig.add_subplot(1, 2, 1)
     ax_r = fig.add_subplot(2, 2, 2)
     ax_a = fig.add_subplot(2, 2, 4, sharex=ax_r)
+    colors = {name: f'C{i % 10}' for i, name in enumerate(list(paths) + [
+        n for n in series if n not in paths])}
     for name, (x, y) in paths.items():
-        line, = ax_xy.plot(x, y, lw=1.2, label=name)
+        line, = ax_xy.plot(x, y, lw=1.2, label=name, color=colors[name])
         if len(x):
             ax_xy.plot(x[0], y[0], 'o', color=line.get_color(), ms=4)
             ax_xy.plot(x[-1], y[-1], '>', color=line.get_color(), ms=6)
@@ -37,7 +39,7 @@ def plot_formation(path, title, paths, series, desired, settle_time=None):
     ax_xy.legend(fontsize=8)
     ax_xy.grid(alpha=0.3)
     for name, (t, rho, alpha) in series.items():
-        line, = ax_r.plot(t, rho, lw=1.0, label=name)
+        line, = ax_r.plot(t, rho, lw=1.0, label=name, color=colors[name])
         ax_a.plot(t, [math.degrees(a) for a in alpha], lw=1.0, color=line.get_color())
         rho_d, alpha_d = desired[name]
         ax_r.axhline(rho_d, color=line.get_color(), ls=':', lw=0.8)
