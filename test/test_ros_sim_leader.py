@@ -1,0 +1,76 @@
+"""sim and leader over DDS: kinematics and limits, stale-command stop, paths and teleop."""
+import math
+import time
+
+import pytest
+
+from rosutil import node_process, ros_node, spin_until  # noqa: F401  (fixtures)
+
+rclpy = pytest.importorskip('rclpy')
+pytestmark = pytest.mark.ros
+
+
+def test_sim_saturates_and_stops_a_robot_whose_commands_go_stale(node_process, ros_node):
+    from geometry_msgs.msg import TwistStamped
+    from nav_msgs.msg import Odometry
+
+    from merlin.ros_util import fill_cmd, odom_to_state
+    node_process('sim', '--ros-args', '-p', 'robots:=[s1]', '-p', 'lockstep:=false',
+                 '-p', 'rate:=1.0', '-p', 'cmd_timeout:=0.3', '-p', 'v_max:=1.0',
+                 '-p', 'wheelbase:=0.5', '-p', 'beta_max:=0.3', '-p', 'publish_clock:=false')
+    n = ros_node
+    states = []
+    n.create_subscription(Odometry, '/s1/odom', lambda m: states.append(odom_to_state(m)), 50)
+    pub = n.create_publisher(TwistStamped, '/s1/cmd_vel', 10)
+    spin_until(n, lambda: pub.get_subscription_count() and len(states) > 2)
+    end = time.monotonic() + 2.0
+    while time.monotonic() < end:          # asks for 3 m/s and a sharp turn
+        pub.publish(fill_cmd(TwistStamped(), states[-1].t, 3.0, 3.0 * math.tan(1.0) / 0.5))
+        n.executor_.spin_once(timeout_sec=0.05)
+    moving = states[-1]
+    assert moving.v == pytest.approx(1.0)                               # |v| <= v_max
+    assert moving.omega == pytest.approx(1.0 * math.tan(0.3) / 0.5)    # |beta| <= beta_max
+    spin_until(n, lambda: states[-1].t > moving.t + 1.0)               # commands stop
+    assert states[-1].v == 0.0 and states[-1].omega == 0.0
+    a, b = states[-3], states[-1]
+    assert (a.x, a.y) == pytest.approx((b.x, b.y))                      # and it stands still
+
+
+def test_leader_drives_its_path_and_relays_teleop(node_process, ros_node):
+    from geometry_msgs.msg import TwistStamped
+    from nav_msgs.msg import Odometry
+
+    from merlin.ros_util import fill_cmd, state_to_odom
+    from merlin_formation.model import State
+    node_process('leader', '--ros-args', '-r', '__ns:=/l1', '-p', 'path:=circle',
+                 '-p', 'v:=0.5', '-p', 'beta:=0.1', '-p', 'wheelbase:=0.5')
+    node_process('leader', '--ros-args', '-r', '__ns:=/l2', '-p', 'path:=teleop',
+                 '-p', 'v_max:=1.0', '-p', 'teleop_timeout:=0.3', '-p', 'wheelbase:=0.5')
+    n = ros_node
+    cmds = {'l1': [], 'l2': []}
+    odom = {}
+    tele = n.create_publisher(TwistStamped, '/l2/teleop/cmd_vel', 10)
+    for r in cmds:
+        n.create_subscription(TwistStamped, f'/{r}/cmd_vel', cmds[r].append, 50)
+        odom[r] = n.create_publisher(Odometry, f'/{r}/odom', 10)
+    spin_until(n, lambda: all(p.get_subscription_count() for p in odom.values())
+               and tele.get_subscription_count()
+               and all(n.count_publishers(f'/{r}/cmd_vel') for r in cmds))
+
+    def tick(teleop=None):
+        for r in cmds:
+            odom[r].publish(state_to_odom(State(time.time(), 0, 0, 0), Odometry()))
+        if teleop is not None:
+            tele.publish(fill_cmd(TwistStamped(), time.time(), *teleop))
+        n.executor_.spin_once(timeout_sec=0.05)
+
+    for _ in range(20):
+        tick(teleop=(2.0, 0.4))
+    c1, c2 = cmds['l1'][-1].twist, cmds['l2'][-1].twist
+    assert (c1.linear.x, c1.angular.z) == pytest.approx((0.5, 0.5 * math.tan(0.1) / 0.5))
+    assert c2.linear.x == pytest.approx(1.0)              # teleop clamped to v_max
+    assert c2.angular.z == pytest.approx(1.0 * math.tan(math.atan(0.5 * 0.4 / 2.0)) / 0.5)
+    end = time.monotonic() + 1.0
+    while time.monotonic() < end:                         # teleop goes silent
+        tick()
+    assert cmds['l2'][-1].twist.linear.x == 0.0 and cmds['l1'][-1].twist.linear.x == 0.5
