@@ -12,8 +12,7 @@ import math
 from dataclasses import dataclass
 
 from merlin_formation.model import check_finite
-
-E = math.e
+from merlin_formation.roots import rightmost_root
 
 
 def _check(k, d, T):
@@ -109,25 +108,10 @@ def p_rightmost_root(k, T):
     """Rightmost root of ``s + k e^{-sT} = 0`` (3.14): ``W_0(-kT) / T`` [1/s], imag >= 0.
 
     The principal branch of the Lambert W function gives the rightmost root
-    of the retarded equation (3.14) for ``k > 0``, ``T > 0``.
+    of the retarded equation (3.14) for ``k > 0``, ``T > 0``; at Thm 3.4's
+    optimum ``kT = e^-1`` it is the double root ``-1/T``.
     """
-    s = lambertw0(-k * T) / T  # Eq. (3.14)
-    return complex(s.real, abs(s.imag))
-
-
-def lambertw0(z):
-    """Principal branch ``W_0(z)`` for real ``z >= -1/e``, also at the branch point.
-
-    ``scipy.special.lambertw`` returns NaN at ``z = -1/e`` exactly (Thm 3.4's
-    optimum ``kT = 1/e``); there the branch-point series
-    ``W = -1 + p - p^2/3 + 11 p^3/72``, ``p = sqrt(2 (e z + 1))`` is used.
-    """
-    from scipy.special import lambertw
-    q = E * z + 1.0
-    if abs(q) < 1e-10:
-        p = math.sqrt(2.0 * max(q, 0.0))
-        return complex(-1.0 + p - p * p / 3.0 + 11.0 * p ** 3 / 72.0, 0.0)
-    return complex(lambertw(z, 0))
+    return rightmost_root(k, 0.0, T)  # Eq. (3.14)
 
 
 @dataclass(frozen=True)
@@ -173,11 +157,7 @@ def check_gain(name, k, d, T):
                          f'{kn} = {k} with delay_max = {T} s gives {kn}*T = {k * T:.6g}, '
                          f'outside the stability region {kn}*T < {bound:.6g} (Eq. {eq}); '
                          f'use {kn} < {bound / T:.6g}')
-    if d == 0.0:
-        root = p_rightmost_root(k, T)
-    else:
-        from merlin_formation.stability import rightmost_root  # lazy: scipy import
-        root = rightmost_root(k, d, T)
+    root = rightmost_root(k, d, T)
     osc = abs(root.imag) > 1e-9
     msg = (f'{kn} = {k}, {dn} = {d}, delay_max = {T} s: stable, margin {m:.1%} '
            f'to {kn}*T < {bound:.6g}; rightmost root {root.real:.4g}{root.imag:+.4g}j 1/s')

@@ -1,7 +1,9 @@
 """Characteristic roots, stability charts, optimal gains and internal dynamics (Sections 3.4-3.6).
 
-This is the toolkit behind ``merlin tune``.  The follower's start-up check
-(:func:`merlin_formation.gains.check_gain`) calls :func:`rightmost_root`; the
+This is the toolkit behind ``merlin tune``.  The rightmost-root finder
+(:func:`rightmost_root`) lives in :mod:`merlin_formation.roots`, numpy-free,
+because the follower's start-up check (:func:`merlin_formation.gains.check_gain`)
+calls it too; it is re-exported here.  The
 closed-form regions (3.15)/(3.23) and the optimal gains of Thm 3.4/3.5 live
 in :mod:`merlin_formation.gains` and are reused here.
 
@@ -32,43 +34,20 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import optimize
 from scipy.integrate import cumulative_simpson
-from scipy.special import lambertw
 
 from merlin_formation import gains
 from merlin_formation.model import check_finite, wrap
-
-#: Relative tolerance (in units of the parameters) within which a point is
-#: taken to *be* a degenerate point (Lambert-W branch point, Lemma 3.2
-#: double root, Thm 3.5 triple root).  A double root moves by
-#: ``sqrt(perturbation)``, so a point one rounding error away from it has
-#: roots 1e-8 away: the closed form at the degenerate point is the honest
-#: answer for inputs that were meant to be on it.
-SNAP = 32.0 * np.finfo(float).eps
-
-#: Number of Lambert-W branches used to seed the complex roots.
-N_BRANCHES = 12
-
-#: Branch iterations before Newton takes over.
-FIXED_POINT_ITERS = 8
-
-_E2 = math.exp(-2.0)
+from merlin_formation.roots import N_BRANCHES, SNAP, rightmost_root  # noqa: F401 (re-exported)
+from merlin_formation.roots import check_kdT as _check_kdT
+from merlin_formation.roots import critical_points as _critical_points
+from merlin_formation.roots import residual as _residual
+from merlin_formation.roots import rightmost_normalized as _rightmost_normalized
+from merlin_formation.roots import roots_normalized as _roots_normalized
 
 
 # --------------------------------------------------------------------------
 # input checks (once, where data enters)
 # --------------------------------------------------------------------------
-
-def _check_kdT(k, d, T, positive_T=False):
-    k = check_finite('k', k)
-    d = check_finite('d', d)
-    T = check_finite('T', T)
-    if not -1.0 < d < 1.0:
-        raise ValueError(f'd must satisfy -1 < d < 1 (Eq. 3.23), got {d}')
-    if T < 0.0 or (positive_T and T == 0.0):
-        bound = '> 0' if positive_T else '>= 0'
-        raise ValueError(f'delay T must be {bound} s, got {T}')
-    return k, d, T
-
 
 def _check_d(d):
     d = check_finite('d', d)
@@ -170,226 +149,6 @@ def phi_curve(d, b_max=4.0 * math.pi, a_range=(-6.0, 1.0), n_b=400, n_a=500):
             as_.append(ai)
             bs.append(bj)
     return np.array(ks), np.array(as_), np.array(bs)
-
-
-# --------------------------------------------------------------------------
-# real roots: Psi(a) = kT on the monotone pieces of Psi
-# --------------------------------------------------------------------------
-
-def _critical_points(d):
-    """Real ``a`` with ``Psi'(a) = 0``, i.e. ``(1 + a) e^a = d`` (also Eq. 3.34).
-
-    ``a = W_j(d e) - 1``.  Returns ``(points, inflection)``; ``inflection`` is
-    True at ``d = -e^-2`` where the two merge at ``a = -2``.
-    """
-    x = d * math.e
-    if d > 0.0:
-        return [lambertw(x, 0).real - 1.0], False
-    if d == 0.0:
-        return [-1.0], False
-    if abs(d / _E2 + 1.0) <= SNAP:
-        return [-2.0], True                  # branch point of W: double critical point
-    if x < -math.exp(-1.0):
-        return [], False
-    return [lambertw(x, -1).real - 1.0, lambertw(x, 0).real - 1.0], False
-
-
-def _real_roots(kap, d):
-    """Real roots of (3.22) as ``[(a, multiplicity)]``, solving ``Psi(a) = kT``.
-
-    ``Psi`` is monotone between its critical points, so each piece holds at
-    most one root, bracketed and found by :func:`scipy.optimize.brentq`.  A
-    critical point where ``Psi = kT`` (to :data:`SNAP`) is a double root
-    (triple at the inflection ``d = -e^-2``, ``a = -2``).
-    """
-    crit, inflection = _critical_points(d)
-    roots = [(c, 3 if inflection else 2) for c in crit
-             if abs(kap - psi(c, d)) <= SNAP * max(1.0, abs(kap))]
-
-    def f(a):
-        return d * a - a * math.exp(min(a, 700.0)) - kap   # Psi(a) - kT
-
-    def sign_at(a):
-        if a == math.inf:
-            return -1.0                                      # Psi(+inf) = -inf
-        if a == -math.inf:                                   # Psi ~ d a, or -a e^a -> 0+
-            return -math.copysign(1.0, d) if d != 0.0 else -math.copysign(1.0, kap)
-        return math.copysign(1.0, f(a))
-
-    def finite(a, towards, s):
-        step = 1.0                                           # walk out until f has sign s
-        while True:
-            b = towards + math.copysign(step, a)
-            if math.copysign(1.0, f(b)) == s:
-                return b
-            towards, step = b, 2.0 * step
-
-    edges = [-math.inf] + ([] if inflection else list(crit)) + [math.inf]
-    for lo, hi in zip(edges[:-1], edges[1:]):
-        s_lo, s_hi = sign_at(lo), sign_at(hi)
-        if s_lo == s_hi:
-            continue
-        if not math.isfinite(lo):
-            lo = finite(lo, hi if math.isfinite(hi) else 0.0, s_lo)
-        if not math.isfinite(hi):
-            hi = finite(hi, lo, s_hi)
-        r = optimize.brentq(f, lo, hi, xtol=1e-15, rtol=4 * np.finfo(float).eps)
-        if all(abs(r - q) > (1e-6 if mq > 1 else 1e-13) * (1.0 + abs(q)) for q, mq in roots):
-            roots.append((r, 1))
-    return roots
-
-
-# --------------------------------------------------------------------------
-# all dominant roots, normalized
-# --------------------------------------------------------------------------
-
-def _newton(z, kap, d, iters=8):
-    """Newton on ``F(z) = Psi(z) - kT`` (same roots as (3.22))."""
-    with np.errstate(all='ignore'):
-        for _ in range(iters):
-            ez = np.exp(z)
-            z = z - (d * z - z * ez - kap) / (d - (1.0 + z) * ez)
-    return z
-
-
-def _residual(z, kap, d):
-    """``|Psi(z) - kT|`` relative to the size of its terms."""
-    with np.errstate(all='ignore'):
-        zez = z * np.exp(z)
-        return np.abs(d * z - zez - kap) / (abs(kap) + np.abs(d * z) + np.abs(zez) + 1e-300)
-
-
-def _complex_seeds(kap, d, crit):
-    """Starting points near the merging real roots at the critical points of Psi."""
-    seeds = []
-    for c, inflection in crit:
-        dev = kap - psi(c, d)
-        if inflection:                                   # Psi''(-2) = 0, Psi'''(-2) = -e^-2
-            w = complex(6.0 * dev / -_E2) ** (1.0 / 3.0) * np.exp(2j * np.pi * np.arange(3) / 3)
-        else:
-            w = np.sqrt(2.0 * dev / (-(2.0 + c) * math.exp(c)) + 0j) * np.array([1, -1])
-        seeds.extend(c + w)
-    return np.asarray(seeds, complex)
-
-
-def _roots_normalized(kap, d, n_branches=N_BRANCHES):
-    """Dominant roots of (3.22) with ``Im >= 0``: ``(roots, multiplicities)``, rightmost first.
-
-    ``d = 0``: Lambert W, ``z = W_n(-kT)`` (3.14).  ``d != 0``: the branch
-    iteration ``z <- W_n(d z - kT)`` (from ``z e^z = d z - kT``) seeded with
-    the ``d = 0`` roots, the real roots from the monotone pieces of ``Psi``,
-    and seeds at merging roots; everything is polished by Newton and kept
-    only when its residual is small.
-    """
-    n = np.arange(-1, n_branches)
-    if kap == 0.0:
-        roots = [(0j, 1)]
-        if d != 0.0:
-            arg = math.pi if d < 0.0 else 2.0 * math.pi
-            roots += [(complex(math.log(abs(d)), arg + 2.0 * math.pi * j), 1) for j in range(n_branches)]
-        return _sort_roots(roots)
-    if d == 0.0:
-        if abs(math.e * kap - 1.0) <= SNAP:               # branch point: double root -1
-            base = [(-1.0 + 0j, 2)]
-            n = n[n >= 1]
-        else:
-            base = []
-        z = lambertw(-kap, n)                            # Eq. (3.14), normalized
-        z = _newton(z, kap, 0.0, iters=2)
-        ok = np.isfinite(z) & (_residual(z, kap, 0.0) < 1e-10)
-        return _sort_roots(base + [(complex(zz), 1) for zz in z[ok]])
-    # neutral case
-    n = n[n >= 0]
-    z = lambertw(-kap + 0j, n)
-    with np.errstate(all='ignore'):
-        for _ in range(FIXED_POINT_ITERS):
-            z = lambertw(d * z - kap, n)
-    crit_pts, inflection = _critical_points(d)
-    seeds = _complex_seeds(kap, d, [(c, inflection) for c in crit_pts])
-    z = _newton(np.concatenate([z, seeds]), kap, d)
-    ok = np.isfinite(z) & (_residual(z, kap, d) < 1e-10)
-    real = _real_roots(kap, d)
-    cands = [(complex(a, 0.0), m) for a, m in real]
-    for zz in z[ok]:
-        zz = complex(zz.real, abs(zz.imag))
-        if abs(zz.imag) < 1e-9 * (1.0 + abs(zz)):
-            continue                                     # real roots come from Psi exactly
-        cands.append((zz, 1))
-    return _sort_roots(cands)
-
-
-def _sort_roots(cands):
-    """Deduplicate and sort rightmost first; ties in the real part: smaller imag first."""
-    out = []
-    for z, m in sorted(cands, key=lambda c: (-c[1], abs(c[0].imag))):
-        z = complex(z.real, abs(z.imag))
-        if all(abs(z - q) > 1e-8 * (1.0 + abs(z)) for q, _ in out):
-            out.append((z, m))
-    out.sort(key=lambda c: (-round(c[0].real, 12), c[0].imag))
-    return [z for z, _ in out], [m for _, m in out]
-
-
-def _rightmost_normalized(kap, d):
-    """``(z, attained, multiplicity)``: rightmost root of (3.22), or the chain supremum."""
-    roots, mult = _roots_normalized(kap, d)
-    best, m = roots[0], mult[0]
-    if d != 0.0:
-        L = math.log(abs(d))
-        if best.real < L - 1e-12 * max(1.0, abs(L)):
-            return complex(L, math.pi if d < 0.0 else 2.0 * math.pi), False, 0
-    return best, True, m
-
-
-# --------------------------------------------------------------------------
-# public root API
-# --------------------------------------------------------------------------
-
-def rightmost_root(k, d, T):
-    """Rightmost characteristic root of ``h(s) = s + k e^{-sT} - d s e^{-sT}`` (3.21).
-
-    Parameters
-    ----------
-    k : float
-        Proportional gain [1/s] (any real; ``k <= 0`` is unstable, Thm 3.2).
-    d : float
-        Derivative gain [-], ``|d| < 1``.
-    T : float
-        Delay [s], ``>= 0``.
-
-    Returns
-    -------
-    complex
-        The root ``s`` [1/s] with the largest real part, ``imag >= 0``.
-
-        * ``d == 0``: ``s = W_0(-kT) / T`` (Lambert W, (3.14)); at the branch
-          point ``kT = e^-1`` the double root ``-1/T`` exactly.
-        * ``d != 0`` (neutral): the real parts of a chain of roots tend to
-          ``ln|d| / T``, so the supremum of the real parts is
-          ``max(ln|d|/T, largest isolated root)``.  If an isolated root
-          attains it, that root is returned (the real one when several share
-          the real part, e.g. the Lemma 3.2 points); otherwise
-          ``complex(ln|d|/T, pi/T)`` -- the supremum, with the imaginary
-          part of the first member of the chain ``e^{sT} ~ d < 0``.  For
-          real gains the supremum is in fact always attained: since
-          ``Psi(ln|d|) = 2 d ln|d|``, ``kT < 2 d ln|d|`` puts a real root
-          right of ``ln|d|``, and for ``kT > 2 d ln|d|`` (always when
-          ``d > 0``) the chain approaches ``ln|d|`` from the right
-          (``Re z_n - ln|d| ~ kT (kT - 2 d ln|d|) / (2 d^2 Im(z_n)^2)``);
-          the fallback only guards against numerical failure.
-        * ``T == 0``: ``-k / (1 - d)``.
-
-    Notes
-    -----
-    Fast (well under 1 ms, see ``bench/bench_stability.py``): closed form for
-    ``d == 0``; for ``d != 0``, Lambert-W branch iteration plus Newton and an
-    exact real-root bracket of ``Psi(a) = kT``.  The argument-principle check
-    that no root lies further right is :func:`verify_rightmost`.
-    """
-    k, d, T = _check_kdT(k, d, T)
-    if T == 0.0:
-        return complex(-k / (1.0 - d), 0.0)
-    z, _, _ = _rightmost_normalized(k * T, d)
-    return complex(z.real / T, z.imag / T)
 
 
 def dominant_roots(k, d, T, count=6):
@@ -547,7 +306,7 @@ def verify_rightmost(k, d, T, count=6, margin=1e-6):
     roots, mult = _roots_normalized(kap, d, n_branches=max(N_BRANCHES, count + 2))
     z, attained, m = _rightmost_normalized(kap, d)
     listed = np.array(roots[:count])
-    res = float(np.max(_residual(listed, kap, d))) if listed.size else 0.0
+    res = max((_residual(z, kap, d) for z in roots[:count]), default=0.0)
     L = math.log(abs(d)) if d != 0.0 else -math.inf
     for off in margin * 10.0 ** np.arange(4):
         # near a multiple root g is flat (|g| ~ off^m rounds to 0): widen the offset

@@ -1,0 +1,78 @@
+"""The numpy-free root finder the follower uses at start (merlin_formation.roots)."""
+import cmath
+import math
+import subprocess
+import sys
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.special import lambertw as scipy_lambertw
+
+from merlin_formation import roots as R
+
+E1 = math.exp(-1.0)
+
+finite = st.floats(-1e6, 1e6, allow_nan=False, allow_infinity=False, allow_subnormal=False)
+
+
+@settings(max_examples=2000, deadline=None)
+@given(re=finite, im=st.one_of(st.just(0.0), st.just(-0.0), finite),
+       k=st.integers(-6, 6))
+def test_lambertw_agrees_with_scipy(re, im, k):
+    z = complex(re, im)
+    want = complex(scipy_lambertw(z, k))
+    got = R.lambertw(z, k)
+    if cmath.isnan(want):
+        return                                  # scipy's own failures (e.g. the branch point)
+    if not cmath.isfinite(want):                # W_k(0) = -inf for k != 0
+        assert got == want
+        return
+    assert abs(got - want) <= 1e-12 * max(1.0, abs(want)), (z, k, got, want)
+    if math.isfinite(got.real) and abs(got) < 300:
+        assert abs(got * cmath.exp(got) - z) <= 1e-12 * max(1.0, abs(z))
+
+
+@pytest.mark.parametrize('k', [0, -1])
+def test_lambertw_branch_point_is_exact(k):
+    assert R.lambertw(-E1, k) == -1.0           # scipy returns nan here
+    assert cmath.isnan(complex(scipy_lambertw(-E1, k)))
+
+
+@pytest.mark.parametrize('z, k, want', [
+    (0.0, 0, 0.0), (1.0, 0, 0.56714329040978387), (math.e, 0, 1.0),
+    (-0.5 * math.log(2), 0, -math.log(2)), (-0.5 * math.log(2), -1, -2 * math.log(2)),
+])
+def test_lambertw_known_values(z, k, want):
+    assert R.lambertw(z, k) == pytest.approx(want, abs=1e-15)
+
+
+@pytest.mark.parametrize('k, d, T', [(1.2, -0.135, 0.8), (0.5, 0.0, 0.8), (1.0, 0.5, 1.0),
+                                     (4 * math.exp(-2) / 0.8, -math.exp(-2), 0.8),
+                                     (2.0, -0.9, 0.3), (0.01, 0.95, 2.0)])
+def test_rightmost_root_is_a_root(k, d, T):
+    s = R.rightmost_root(k, d, T)
+    h = s + k * cmath.exp(-s * T) - d * s * cmath.exp(-s * T)     # Eq. (3.21)
+    assert abs(h) < 1e-9 * (1 + abs(s))
+    assert s.imag >= 0
+
+
+@pytest.mark.parametrize('bad, message', [
+    (dict(k=1.0, d=1.0, T=0.8), '-1 < d < 1'), (dict(k=1.0, d=-1.0, T=0.8), '-1 < d < 1'),
+    (dict(k=1.0, d=0.0, T=-1e-9), 'T must be >= 0'), (dict(k=math.nan, d=0.0, T=0.8), 'k'),
+])
+def test_bad_input_names_the_bound(bad, message):
+    with pytest.raises(ValueError, match=message):
+        R.rightmost_root(**bad)
+
+
+def test_follower_gain_check_never_loads_numpy_or_scipy():
+    """The follower's start-up path (params -> gains -> roots) stays within the standard library."""
+    code = ('import sys\n'
+            'from merlin_formation import control, gains, params\n'
+            'for d in (0.0, -0.135):\n'
+            '    assert gains.check_gain("rho", 1.2, d, 0.8).stable\n'
+            'print(sorted(m for m in sys.modules if m.split(".")[0] in ("numpy", "scipy")))\n')
+    out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                         check=True).stdout
+    assert out.strip() == '[]'
