@@ -21,6 +21,7 @@ EXECUTABLES = {
     'monitor': 'merlin_formation.monitor_node:main',
     'scenario': 'merlin_formation.scenario_runner:main',
     'tune': 'merlin_formation.tune:main',
+    'echo': 'merlin.echo:main',  # ros2 topic echo stand-in for venvs without ros2cli
     # merlin_bridge (MERLIN protocol v1)
     'bridge': 'merlin_bridge.bridge_node:main',
     'robot_emulator': 'merlin_bridge.emulator_node:main',

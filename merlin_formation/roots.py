@@ -34,6 +34,10 @@ N_BRANCHES = 12
 #: Branch iterations before Newton takes over.
 FIXED_POINT_ITERS = 8
 
+#: Largest ``|k T|`` accepted.  Stable gains have ``0 < kT < 1.69`` (3.23);
+#: beyond this the argument-principle boxes overflow double precision.
+KT_MAX = 1e12
+
 _E2 = math.exp(-2.0)
 _EXPN1 = math.exp(-1.0)
 _OMEGA = 0.56714329040978387299997      # W_0(1)
@@ -54,6 +58,9 @@ def check_kdT(k, d, T, positive_T=False):
     if T < 0.0 or (positive_T and T == 0.0):
         bound = '> 0' if positive_T else '>= 0'
         raise ValueError(f'delay T must be {bound} s, got {T}')
+    if abs(k * T) > KT_MAX:
+        raise ValueError(f'|k*T| = {abs(k * T):.6g} is above {KT_MAX:g}, the range the root '
+                         'finder is verified for (stable gains have 0 < k*T < 1.69, Eq. 3.23)')
     return k, d, T
 
 
