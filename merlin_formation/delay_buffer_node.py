@@ -8,6 +8,13 @@ dropped with probability ``loss`` (seeded); every drop is counted and
 reported on ``/diagnostics``.  One node per link; several can share a
 process: give ``--link NAMESPACE:INPUT:OUTPUT`` once per link.
 
+On sim time (``use_sim_time:=true``) each ``/clock`` tick first releases
+everything due by then, and then says so on ``/clock_ack``
+(``std_msgs/Header``: the tick's stamp, ``frame_id`` = this node).  The
+lockstep ``sim`` publishes a step's odometry only after every delay buffer
+has acknowledged the step's clock, so a follower always has the leader data
+due at that step before its own odometry, however loaded the machine is.
+
     ros2 run merlin delay_buffer --ros-args --params-file config/v_formation.yaml \\
         -r __ns:=/merlin2 -r input:=/merlin1/odom -r output:=/merlin2/leader/odom
     ros2 run merlin delay_buffer --link /merlin2:/merlin1/odom:/merlin2/leader/odom \\
@@ -18,6 +25,8 @@ import sys
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+from std_msgs.msg import Header
 
 from merlin.ros_util import (StartupError, declare_table, diag_array, diag_status, now_sec,
                              run, set_result, stamp_to_sec, updated)
@@ -45,6 +54,10 @@ class DelayBufferNode(Node):
         self.diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.add_on_set_parameters_callback(self.on_set)
         self.create_timer(cfg.ts / 2.0, self.release)
+        if self.get_parameter('use_sim_time').value:
+            self.ack = Header(frame_id=self.get_fully_qualified_name())
+            self.ack_pub = self.create_publisher(Header, '/clock_ack', 50)
+            self.create_subscription(Clock, '/clock', self.on_clock, 50)
         self.create_timer(1.0, self.report)
         self.get_logger().info(
             f'delays {cfg.delay_min}-{cfg.delay_max} s (up to {cfg.effective_max:.3f} s after '
@@ -64,12 +77,17 @@ class DelayBufferNode(Node):
         self.line.push(t, msg)
         self.release()
 
-    def release(self):
+    def release(self, now=None):
         # The newest input stamp is a lower bound of "now" that does not
         # depend on which of /clock and the input arrived first.
-        now = max(now_sec(self), self.newest_in)
+        now = max(now_sec(self) if now is None else now, self.newest_in)
         for msg in self.line.pop_due(now):
             self.pub.publish(msg)
+
+    def on_clock(self, msg):
+        self.release(stamp_to_sec(msg.clock))
+        self.ack.stamp = msg.clock
+        self.ack_pub.publish(self.ack)
 
     def report(self):
         values = dict(self.line.counts, pending=len(self.line))

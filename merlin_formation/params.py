@@ -101,6 +101,8 @@ SIM = LIMITS + (
           0.0, 1e7),
     Param('expect_subscribers', [0], 'per robot: odom subscribers to wait for before the '
           'clock starts (0 = at least one)'),
+    Param('expect_acks', 0, 'delay buffers (/clock_ack publishers) to wait for before the '
+          'clock starts', None, 0, 10000),
     Param('start_timeout', 30.0, 'start anyway after this wall time without full discovery',
           's', 0.0, 3600.0),
 )

@@ -283,7 +283,8 @@ def node_specs(scn, summary_file=None, sim_overrides=(), extra_subscribers=0):
     simulator is told how many subscribers each ``odom`` topic will have
     (own controller, delay buffers or direct followers, the monitor and
     ``extra_subscribers`` such as a recorder), so that it starts the clock
-    only when every node is listening.
+    only when every node is listening, and how many delay buffers will
+    acknowledge its clock ticks (``/clock_ack``).
     """
     expect = {r: 1 for r in scn.robots}          # the monitor
     expect[scn.leader] += 1                      # the leader node
@@ -307,6 +308,7 @@ def node_specs(scn, summary_file=None, sim_overrides=(), extra_subscribers=0):
         mon.append(('summary_file', str(summary_file)))
     specs.append(NodeSpec('monitor', 'monitor', '', parameters=tuple(mon)))
     sim_params = (('duration', scn.duration),
-                  ('expect_subscribers', [expect[r] + extra_subscribers for r in scn.robots]))
+                  ('expect_subscribers', [expect[r] + extra_subscribers for r in scn.robots]),
+                  ('expect_acks', sum(1 for s in specs if s.executable == 'delay_buffer')))
     sim = NodeSpec('sim', 'sim', '', parameters=sim_params + tuple(sim_overrides))
     return [sim] + specs

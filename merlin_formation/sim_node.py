@@ -9,7 +9,11 @@ optionally drives ``/clock`` so that all other nodes (started with
 With ``lockstep`` the simulator publishes step ``k`` and waits until every
 robot that has a ``cmd_vel`` publisher has answered it (a command stamped
 with that odometry's stamp) before it integrates to step ``k + 1``; that
-lets a whole formation run faster than real time and stay correct.  A
+lets a whole formation run faster than real time and stay correct.  Each
+step publishes ``/clock`` first; when delay buffers acknowledge clock ticks
+on ``/clock_ack`` (they do on sim time), the step's odometry follows only
+once all of them have released what is due, so every follower sees the same
+data at every step as in the offline simulator.  A
 robot whose command is older than ``cmd_timeout`` (sim time) is stopped,
 as MERLIN's on-board safety does.
 """
@@ -22,6 +26,7 @@ from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from rosgraph_msgs.msg import Clock
+from std_msgs.msg import Header
 
 from merlin.ros_util import (StartupError, declare, declare_table, diag_array, diag_status,
                              refuse_live_changes, run, sec_to_stamp, stamp_to_sec,
@@ -68,6 +73,7 @@ class SimNode(Node):
         expect = list(values['expect_subscribers'])
         self.expect = expect + [0] * (len(values['robots']) - len(expect))
         self.start_timeout = values['start_timeout']
+        self.expect_acks = values['expect_acks']
         self.created = time.monotonic()
         self.noise = (values['noise_xy'], values['noise_theta'])
         self.rng = random.Random(values['seed'])
@@ -86,13 +92,17 @@ class SimNode(Node):
         self.clock_pub = (self.create_publisher(Clock, '/clock', 10)
                           if values['publish_clock'] else None)
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self.acks = {}           # delay buffer -> newest acknowledged clock stamp [s]
+        self.ack_sub = (self.create_subscription(Header, '/clock_ack', self.on_ack, 50)
+                        if self.lockstep and self.clock_pub is not None else None)
+        self.phase = 'idle'      # 'acks': clock out, waiting for acks; 'odom': odometry out
         self.clock = Clock()
         self.t = 0.0
         self.k = 0
         self.started = False
         self.waiting_since = None
         self.wall0 = None
-        self.counts = {'steps': 0, 'lockstep_timeouts': 0, 'stale_stops': 0,
+        self.counts = {'steps': 0, 'lockstep_timeouts': 0, 'ack_timeouts': 0, 'stale_stops': 0,
                        'commands': 0, 'commands_old': 0}
         refuse_live_changes(self, 'sim')
         self.create_timer(0.05, self.poll)
@@ -114,8 +124,17 @@ class SimNode(Node):
         r.v = msg.twist.linear.x
         r.omega = msg.twist.angular.z
         r.answered = max(r.answered, t)
-        if self.lockstep and self.started and self.rate == 0.0 and self.all_answered():
+        if self.lockstep and self.phase == 'odom' and self.rate == 0.0 and self.all_answered():
             self.advance()
+
+    def on_ack(self, msg):
+        self.acks[msg.frame_id] = max(self.acks.get(msg.frame_id, -1.0), stamp_to_sec(msg.stamp))
+        if self.phase == 'acks' and self.all_acked():
+            self.publish_odom()
+
+    def all_acked(self):
+        n = sum(1 for t in self.acks.values() if t >= self.t - 1e-9)
+        return n >= self.ack_sub.get_publisher_count()
 
     def controlled(self):
         return [r for r in self.robots if r.sub.get_publisher_count() > 0]
@@ -130,6 +149,9 @@ class SimNode(Node):
             missing = [r.name for r, n in zip(self.robots, self.expect)
                        if r.pub.get_subscription_count() < max(n, 1)
                        or r.sub.get_publisher_count() == 0]
+            if self.ack_sub is not None and \
+                    self.ack_sub.get_publisher_count() < self.expect_acks:
+                missing.append(f'{self.expect_acks} /clock_ack publishers')
             waited = time.monotonic() - self.created
             if missing and waited < self.start_timeout:
                 return
@@ -141,7 +163,15 @@ class SimNode(Node):
             self.get_logger().info('starting the clock')
             self.publish()
             return
-        if self.lockstep and self.waiting_since is not None and \
+        if self.phase == 'acks' and time.monotonic() - self.waiting_since > self.lock_timeout:
+            late = [n for n, t in self.acks.items() if t < self.t - 1e-9]
+            self.counts['ack_timeouts'] += 1
+            self.get_logger().warning(f't = {self.t:.1f} s: no /clock_ack from '
+                                      f'{late or "a delay buffer"} within {self.lock_timeout} s; '
+                                      'publishing the odometry anyway')
+            self.publish_odom()
+            return
+        if self.lockstep and self.phase == 'odom' and \
                 time.monotonic() - self.waiting_since > self.lock_timeout:
             late = [r.name for r in self.controlled() if r.answered < self.t - 1e-9]
             self.counts['lockstep_timeouts'] += 1
@@ -150,7 +180,7 @@ class SimNode(Node):
             self.advance(force=True)
 
     def tick(self):
-        if self.started and (not self.lockstep or self.all_answered()):
+        if self.phase == 'odom' and (not self.lockstep or self.all_answered()):
             self.advance()
 
     def advance(self, force=False):
@@ -177,9 +207,19 @@ class SimNode(Node):
         self.publish()
 
     def publish(self):
+        """Step ``k``: ``/clock``, then (after the delay buffers' acks) the odometry."""
         if self.clock_pub is not None:
             sec_to_stamp(self.t, self.clock.clock)
             self.clock_pub.publish(self.clock)
+        self.waiting_since = time.monotonic()
+        if self.ack_sub is not None and self.ack_sub.get_publisher_count() > 0 \
+                and not self.all_acked():
+            self.phase = 'acks'
+            return
+        self.publish_odom()
+
+    def publish_odom(self):
+        self.phase = 'odom'
         sxy, sth = self.noise
         for r in self.robots:
             s = r.state._replace(t=self.t)

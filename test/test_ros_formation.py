@@ -1,16 +1,22 @@
 """Formation nodes over real DDS: scenario vs offline simulator, stale leader, bad parameters.
 
 Tolerance of the scenario comparison (stated in README): after settling, each
-follower's mean rho agrees with the offline simulator within 1 cm and its mean
-alpha within 0.5 deg, and its rho std stays below 1 cm.  The DDS run differs
-from the offline one only by transport timing: a delayed message can reach a
-follower one control period later than in the offline simulator, which the
-delay compensation absorbs.
+follower's mean rho agrees with the offline simulator within 1 mm and its mean
+alpha within 0.05 deg, and its rho std stays below 1 mm.  The lockstep sim
+publishes a step's odometry only after every delay buffer has released what
+is due (``/clock_ack``), so each follower sees the same data at every step as
+in the offline simulator; what is left is float formatting (measured: 1e-7 m).
+The test freezes one delay buffer for a second of wall time mid-run
+(SIGSTOP) to show that the result does not depend on scheduling.
 """
 import json
 import math
+import os
+import re
+import signal
 import subprocess
 import sys
+import threading
 import time
 
 import pytest
@@ -20,26 +26,72 @@ from rosutil import node_process, ros_node, spin_until  # noqa: F401  (fixtures)
 rclpy = pytest.importorskip('rclpy')
 pytestmark = pytest.mark.ros
 
+RHO_TOL = 0.001                    # [m]
+ALPHA_TOL = math.radians(0.05)     # [rad]
+
+
+def _children(pid):
+    """``{pid: cmdline}`` of the direct children of ``pid``."""
+    out = {}
+    for d in os.listdir('/proc'):
+        if not d.isdigit():
+            continue
+        try:
+            with open(f'/proc/{d}/stat') as f:
+                ppid = int(f.read().rsplit(')', 1)[1].split()[1])
+            if ppid == pid:
+                with open(f'/proc/{d}/cmdline', 'rb') as f:
+                    out[int(d)] = f.read().replace(b'\0', b' ').decode()
+        except (OSError, IndexError, ValueError):
+            continue
+    return out
+
 
 def test_scenario_with_node_processes_reaches_the_offline_result(tmp_path):
     from merlin_formation import scenario as S
     from merlin_formation.offline import simulate
     from merlin_formation.record import read_odometry
 
-    out = subprocess.run([sys.executable, '-m', 'merlin', 'scenario', 'v_formation', '--json',
-                          '--duration', '40', '--no-plot', '--quiet', '--out', str(tmp_path / 'r')],
-                         capture_output=True, text=True, timeout=400)
-    assert out.returncode == 0, out.stderr[-3000:]
-    got = json.loads(out.stdout)
+    runner = subprocess.Popen([sys.executable, '-m', 'merlin', 'scenario', 'v_formation',
+                               '--json', '--duration', '40', '--no-plot',
+                               '--out', str(tmp_path / 'r')],
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    err_lines, frozen = [], []
+
+    def watch():                     # progress lines: freeze merlin4's delay buffer at t >= 8 s
+        for line in runner.stderr:
+            err_lines.append(line)
+            m = re.search(r't =\s*([\d.]+) /', line)
+            if m and float(m.group(1)) >= 8.0 and not frozen:
+                pid = next(p for p, c in _children(runner.pid).items()
+                           if 'delay_buffer' in c and '__ns:=/merlin4' in c)
+                os.kill(pid, signal.SIGSTOP)
+                time.sleep(1.0)                          # [s] wall: the sim must wait for it
+                os.kill(pid, signal.SIGCONT)
+                frozen.append(pid)
+    watcher = threading.Thread(target=watch, daemon=True)
+    watcher.start()
+    try:
+        stdout = runner.communicate(timeout=400)[0]
+    finally:
+        runner.kill()
+    watcher.join(10)
+    err = ''.join(err_lines)
+    assert runner.returncode == 0, err[-3000:]
+    assert frozen, 'the delay buffer was never frozen: ' + err[-2000:]
+    got = json.loads(stdout)
     scn = S.load('v_formation')
     want = simulate(scn, duration=40.0).summary(scn)['followers']
     for f, w in want.items():
         g = got['followers'][f]
-        assert g['samples'] > 150, f
-        assert abs(g['rho_mean'] - w['rho_mean']) < 0.01, (f, g, w)
-        assert abs(g['alpha_mean'] - w['alpha_mean']) < math.radians(0.5), (f, g, w)
-        assert g['rho_std'] < 0.01, (f, g)
+        assert g['samples'] >= w['samples'] - 1, (f, g['samples'], w['samples'])
+        assert abs(g['rho_mean'] - w['rho_mean']) < RHO_TOL, (f, g, w)
+        assert abs(g['alpha_mean'] - w['alpha_mean']) < ALPHA_TOL, (f, g, w)
+        assert g['rho_std'] < RHO_TOL, (f, g)
+        assert g['counts']['over_delay_max'] == 0, (f, g)     # no step saw a late message
     assert got['real_time_factor'] > 1.0
+    sim_log = (tmp_path / 'r' / 'logs' / 'sim.log').read_text()
+    assert 'ack_timeouts=0' in sim_log and 'lockstep_timeouts=0' in sim_log, sim_log[-2000:]
     # the MCAP recording holds every topic and replays the same states
     rec = got['recorded']
     assert rec['/merlin2/odom'] >= 390 and rec['/merlin5/leader/odom'] > 300
