@@ -7,6 +7,9 @@ Targets (issue "MERLIN bridge"):
 * ``cmd_vel`` received -> UDP frame sent, p99 <= 2 ms;
 * STATE frame received -> ``odom`` published, p99 <= 2 ms.
 
+``cmd_vel`` and STATE frames go out at ``--rate`` each (default 100 Hz, ten
+times MERLIN's 10 Hz), interleaved half a period apart as in a control loop.
+
 The latencies run the real ``bridge`` node in its own process against this
 process, which plays both the ROS side (a node publishing ``cmd_vel`` and
 subscribing ``odom``) and the robot (a UDP socket).  What is measured is
@@ -14,7 +17,7 @@ end to end from this process and back -- DDS delivery between the two
 processes, the bridge, and the UDP hop -- so it is an upper bound on the
 bridge's own share.
 
-    .venv/bin/python bench/bench_bridge.py [--samples 2000] [--codec-only]
+    .venv/bin/python bench/bench_bridge.py [--samples 2000] [--rate 100] [--codec-only]
 """
 import argparse
 import os
@@ -73,6 +76,11 @@ def bench_codec(n):
         print(f'  {name:30s} {r:12,.0f} frames/s')
 
 
+def stamp_us(stamp):
+    """The microsecond timestamp a ``builtin_interfaces/Time`` was made from."""
+    return stamp.sec * 1_000_000 + round(stamp.nanosec / 1000)
+
+
 def percentile(values, q):
     values = sorted(values)
     return values[min(len(values) - 1, int(q * len(values)))]
@@ -83,14 +91,17 @@ def report(name, ms):
           f'   max {max(ms):6.3f} ms   n = {len(ms)}   (target p99 <= 2 ms)')
 
 
-def bench_latency(samples):
+def bench_latency(samples, rate_hz):
     import rclpy
     from geometry_msgs.msg import TwistStamped
     from nav_msgs.msg import Odometry
     from rclpy.executors import SingleThreadedExecutor
 
-    from merlin.ros_util import fill_cmd, stamp_to_sec
+    from merlin.ros_util import fill_cmd
 
+    # this process runs three threads (publisher, executor, UDP listener); a
+    # short GIL switch interval keeps its own scheduling out of the numbers
+    sys.setswitchinterval(0.0002)
     robot = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     robot.bind(('127.0.0.1', 0))
     robot.settimeout(10.0)
@@ -114,7 +125,7 @@ def bench_latency(samples):
         odom_rx, state_tx = {}, {}
         cmd_pub = node.create_publisher(TwistStamped, '/bench/cmd_vel', 10)
         node.create_subscription(Odometry, '/bench/odom', lambda m: odom_rx.setdefault(
-            round(stamp_to_sec(m.header.stamp) * 1e6), time.perf_counter()), 1000)
+            stamp_us(m.header.stamp), time.perf_counter()), 1000)
         end = time.monotonic() + 60
         while not (cmd_pub.get_subscription_count() and node.count_publishers('/bench/odom')):
             executor.spin_once(timeout_sec=0.05)
@@ -138,16 +149,20 @@ def bench_latency(samples):
         spinner.start()
         warmup = 50
         tx = Sender(1)
-        for i in range(samples + warmup):            # 100 Hz each way
+        period = 1.0 / rate_hz
+        for i in range(samples + warmup):
+            # one cmd_vel, then half a period later one STATE: interleaved like a
+            # control loop (odom in, cmd_vel out), not colliding on purpose
             t = time.time()
             msg = fill_cmd(TwistStamped(), t, 0.5, 0.0)
             sent_cmd[to_us(t)] = time.perf_counter()
             cmd_pub.publish(msg)
-            stamp = to_us(t) + 1
+            time.sleep(period / 2)
+            stamp = to_us(time.time())
             data = tx.pack(StateFrame, stamp, 0.0, 0.0, 0.0, 0.5, 0.0, 0.0)
             state_tx[stamp] = time.perf_counter()
             robot.sendto(data, bridge_addr)
-            time.sleep(0.01)
+            time.sleep(period / 2)
         time.sleep(0.5)
         stop.set()
         executor.shutdown()
@@ -155,7 +170,7 @@ def bench_latency(samples):
         cmd_ms = [(got_frame[k] - sent_cmd[k]) * 1e3 for k in keys if k in got_frame]
         keys = sorted(state_tx)[warmup:]
         odom_ms = [(odom_rx[k] - state_tx[k]) * 1e3 for k in keys if k in odom_rx]
-        print(f'bridge node latency, {samples} samples at 100 Hz each way '
+        print(f'bridge node latency, {samples} samples at {rate_hz:g} Hz each way, interleaved '
               f'(end to end through DDS and UDP):')
         report('cmd_vel published -> UDP frame', cmd_ms)
         report('STATE frame sent -> odom received', odom_ms)
@@ -176,11 +191,17 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     ap.add_argument('--frames', type=int, default=200_000, help='codec frames per run')
     ap.add_argument('--samples', type=int, default=2000, help='latency samples')
+    ap.add_argument('--rate', type=float, default=100.0,
+                    help='cmd_vel and STATE frames per second, each')
     ap.add_argument('--codec-only', action='store_true')
     args = ap.parse_args()
+    # latencies depend on what else the machine runs: say how busy it was
+    load = os.getloadavg()[0]
     bench_codec(args.frames)
     if not args.codec_only:
-        bench_latency(args.samples)
+        bench_latency(args.samples, args.rate)
+    print(f'{os.cpu_count()} CPUs; 1-minute load average {load:.2f} at the start, '
+          f'{os.getloadavg()[0]:.2f} at the end')
 
 
 if __name__ == '__main__':

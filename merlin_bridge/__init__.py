@@ -1,0 +1,21 @@
+"""MERLIN protocol v1 bridge: codec, transports, robot emulator (``docs/protocol.md``).
+
+Layers, each importable on its own:
+
+* :mod:`.protocol` -- the codec (no sockets): frames, CRC-16/CCITT-FALSE,
+  HMAC tags, the serial stream framer and the replay window.
+* :mod:`.transport` -- UDP, serial (pyserial) and pty byte transports (no
+  mathematics).
+* :mod:`.station`, :mod:`.emulator`, :mod:`.params` -- the pure logic of
+  the two nodes: cmd_vel -> COMMAND and the watchdog; the emulated robot;
+  the parameter tables and their checks.
+* :mod:`.bridge_node`, :mod:`.emulator_node` -- the ROS 2 adapters
+  (executables ``bridge`` and ``robot_emulator``); :mod:`.ros_link` what
+  they share.
+* :mod:`.hil` -- ``python -m merlin_bridge.hil``: a scenario with robots
+  behind bridge + emulator, compared with the offline simulator.
+
+The MERLIN lab's own byte formats are not public: protocol v1 is this
+suite's own, documented and versioned, and kept in one module so that a lab
+can adapt it to its firmware.
+"""
