@@ -329,8 +329,12 @@ def run_hil(scn, robots, a, out):
     return json.loads(summary_file.read_text()), chain
 
 
-def main(argv=None):
-    a = parse_args(sys.argv[1:] if argv is None else argv)
+def main(args=None):
+    """``main(args)`` as every merlin executable: ``args`` is argv, program name first."""
+    argv = list(sys.argv if args is None else args)[1:]
+    if '--ros-args' in argv:             # ros2 run may append it; the runner takes none
+        argv = argv[:argv.index('--ros-args')]
+    a = parse_args(argv)
     from merlin_bridge.protocol import load_key
     from merlin_formation.offline import simulate
     from merlin_formation.scenario_runner import check, default_out, log

@@ -303,7 +303,7 @@ def test_hil_default_robot_is_the_first_follower():
 ])
 def test_hil_command_refuses_bad_arguments(capsys, argv, message):
     from merlin_bridge import hil
-    assert hil.main(argv) == 2
+    assert hil.main(['hil', *argv, '--ros-args']) == 2
     assert message in capsys.readouterr().err
 
 
