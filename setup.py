@@ -25,6 +25,7 @@ EXECUTABLES = {
     # merlin_bridge (MERLIN protocol v1)
     'bridge': 'merlin_bridge.bridge_node:main',
     'robot_emulator': 'merlin_bridge.emulator_node:main',
+    'hil': 'merlin_bridge.hil:main',  # follower through bridge + emulator vs the offline sim
 }
 
 setup(

@@ -12,7 +12,7 @@ Layers, each importable on its own:
 * :mod:`.bridge_node`, :mod:`.emulator_node` -- the ROS 2 adapters
   (executables ``bridge`` and ``robot_emulator``); :mod:`.ros_link` what
   they share.
-* :mod:`.hil` -- ``python -m merlin_bridge.hil``: a scenario with robots
+* :mod:`.hil` -- ``merlin hil`` (``ros2 run merlin hil``): a scenario with robots
   behind bridge + emulator, compared with the offline simulator.
 
 The MERLIN lab's own byte formats are not public: protocol v1 is this

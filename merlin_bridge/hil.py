@@ -1,8 +1,8 @@
 """Hardware in the loop: run a scenario with some robots behind ``bridge`` + ``robot_emulator``.
 
-    python -m merlin_bridge.hil uncompensated --robot merlin2
-    python -m merlin_bridge.hil uncompensated --robot merlin2 --transport serial
-    python -m merlin_bridge.hil my_robots.yaml --robot merlin2 --robot merlin3 --json
+    merlin hil uncompensated --robot merlin2
+    merlin hil uncompensated --robot merlin2 --transport serial
+    merlin hil my_robots.yaml --robot merlin2 --robot merlin3 --json
 
 Every node of the scenario runs in its own process, as with ``merlin
 scenario``, except that each robot named by ``--robot`` is not simulated:
@@ -30,7 +30,6 @@ import argparse
 import copy
 import json
 import math
-import os
 import sys
 import time
 from dataclasses import replace
@@ -188,7 +187,7 @@ def format_comparison(hil, offline, diff):
 # -- the run -------------------------------------------------------------------------------------
 
 def parse_args(argv):
-    ap = argparse.ArgumentParser(prog='python -m merlin_bridge.hil',
+    ap = argparse.ArgumentParser(prog='merlin hil',
                                  description=__doc__.split('\n\n')[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument('scenario', help='shipped scenario name or a YAML file')
@@ -337,7 +336,7 @@ def main(args=None):
     a = parse_args(argv)
     from merlin_bridge.protocol import load_key
     from merlin_formation.offline import simulate
-    from merlin_formation.scenario_runner import check, default_out, log
+    from merlin_formation.scenario_runner import check, guarded, log, open_out
     try:
         scn = S.load(a.scenario)
         check(scn)
@@ -354,22 +353,16 @@ def main(args=None):
             a.key_file = str(Path(a.key_file).resolve())
         robots = check_robots(scn, a.robot)
     except (S.ScenarioError, ValueError) as exc:
-        sys.stderr.write(f'merlin_bridge.hil: {exc}\n')
+        sys.stderr.write(f'merlin hil: {exc}\n')
         return 2
     if any(scn.noise):
         log(a.quiet, '[hil] note: the emulator adds no measurement noise; the sim and the '
                       'offline simulator do')
-    out = Path(a.out) if a.out else default_out(f'hil-{scn.name}')
-    (out / 'logs').mkdir(parents=True, exist_ok=True)
-    os.environ.setdefault('ROS_LOG_DIR', str((out / 'logs' / 'ros').resolve()))
-    try:
-        summary, chain = run_hil(scn, robots, a, out)
-    except RuntimeError as exc:
-        sys.stderr.write(f'merlin_bridge.hil: {exc}\n')
-        return 1
-    except KeyboardInterrupt:
-        sys.stderr.write('merlin_bridge.hil: interrupted\n')
-        return 130
+    out = open_out(a.out, f'hil-{scn.name}')
+    result, code = guarded('merlin hil', run_hil, scn, robots, a, out)
+    if code is not None:
+        return code
+    summary, chain = result
     offline = simulate(scn).summary(scn)['followers']
     diff = compare(summary['followers'], offline)
     ok = all(d['ok'] for d in diff.values())

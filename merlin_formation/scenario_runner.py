@@ -259,6 +259,26 @@ def run_ros(scn, args, out):
     return summary
 
 
+def open_out(out_arg, name):
+    """The run folder (``--out`` or ``runs/<name>-<time>``) with ``logs/``; ROS logs go there."""
+    out = Path(out_arg) if out_arg else default_out(name)
+    (out / 'logs').mkdir(parents=True, exist_ok=True)
+    os.environ.setdefault('ROS_LOG_DIR', str((out / 'logs' / 'ros').resolve()))
+    return out
+
+
+def guarded(prog, fn, *args):
+    """``(fn(*args), None)``, or ``(None, exit code)`` after one clear line on stderr."""
+    try:
+        return fn(*args), None
+    except RuntimeError as exc:
+        sys.stderr.write(f'{prog}: {exc}\n')
+        return None, 1
+    except KeyboardInterrupt:
+        sys.stderr.write(f'{prog}: interrupted\n')
+        return None, 130
+
+
 def main(args=None):
     argv = list(sys.argv if args is None else args)[1:]
     # ros2 run may append --ros-args; the runner takes none itself
@@ -283,17 +303,10 @@ def main(args=None):
     except S.ScenarioError as exc:
         sys.stderr.write(f'merlin scenario: {exc}\n')
         return 2
-    out = Path(a.out) if a.out else default_out(scn.name)
-    (out / 'logs').mkdir(parents=True, exist_ok=True)
-    os.environ.setdefault('ROS_LOG_DIR', str((out / 'logs' / 'ros').resolve()))
-    try:
-        summary = run_offline(scn, a, out) if a.offline else run_ros(scn, a, out)
-    except RuntimeError as exc:
-        sys.stderr.write(f'merlin scenario: {exc}\n')
-        return 1
-    except KeyboardInterrupt:
-        sys.stderr.write('merlin scenario: interrupted\n')
-        return 130
+    out = open_out(a.out, scn.name)
+    summary, code = guarded('merlin scenario', run_offline if a.offline else run_ros, scn, a, out)
+    if code is not None:
+        return code
     summary['scenario'] = scn.name
     summary['out'] = str(out)
     (out / 'summary.json').write_text(json.dumps(summary, indent=2))

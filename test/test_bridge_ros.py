@@ -518,7 +518,7 @@ def test_follower_through_bridge_and_emulator_matches_the_offline_simulator(
         tmp_path, transport):
     """follower -> bridge -> UDP or pty -> emulator -> bridge -> odom, against the offline result.
 
-    Runs the documented command (docs/bridge.md), ``python -m merlin_bridge.hil``:
+    Runs the documented command (docs/bridge.md), ``merlin hil``:
     ``sim`` simulates the leader only and drives ``/clock`` at real-time
     pace, the emulator stands in for merlin2 behind a bridge, every node in
     its own process.  Tolerance (``merlin_bridge.hil.TOLERANCE``, stated in
@@ -529,7 +529,7 @@ def test_follower_through_bridge_and_emulator_matches_the_offline_simulator(
     from merlin_bridge import hil
     path = hil_scenario(tmp_path)
     out = tmp_path / 'run'
-    cmd = [sys.executable, '-m', 'merlin_bridge.hil', str(path), '--robot', 'merlin2',
+    cmd = [sys.executable, '-m', 'merlin', 'hil', str(path), '--robot', 'merlin2',
            '--transport', transport, '--json', '--quiet', '--out', str(out), '--timeout', '240']
     proc = subprocess.run(cmd, env=_env(str(tmp_path)), stdin=subprocess.DEVNULL,
                           capture_output=True, text=True, timeout=300)

@@ -1,4 +1,5 @@
 """colcon builds the package and the install tree is what ``ros2 run`` needs."""
+import os
 import shutil
 import subprocess
 import sys
@@ -9,12 +10,15 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 EXECUTABLES = ['follower', 'delay_buffer', 'sim', 'leader', 'monitor', 'scenario', 'tune',
-               'bridge', 'robot_emulator']
+               'echo', 'bridge', 'robot_emulator', 'hil']
+# colcon from the venv running the tests, else from PATH
+COLCON = shutil.which('colcon', path=os.pathsep.join([str(Path(sys.executable).parent),
+                                                      os.environ.get('PATH', '')]))
 
 
 @pytest.fixture(scope='module')
 def workspace(tmp_path_factory):
-    if shutil.which('colcon') is None:
+    if COLCON is None:
         pytest.skip('colcon is not installed (pip install colcon-common-extensions)')
     ws = tmp_path_factory.mktemp('ws')
     files = subprocess.run(['git', 'ls-files'], cwd=ROOT, capture_output=True, text=True,
@@ -23,9 +27,9 @@ def workspace(tmp_path_factory):
         dst = ws / 'src' / 'merlin' / f
         dst.parent.mkdir(parents=True, exist_ok=True)
         shutil.copy2(ROOT / f, dst)
-    listed = subprocess.run(['colcon', 'list'], cwd=ws, capture_output=True, text=True)
+    listed = subprocess.run([COLCON, 'list'], cwd=ws, capture_output=True, text=True)
     assert '(ros.ament_python)' in listed.stdout, listed.stdout + listed.stderr
-    built = subprocess.run(['colcon', 'build', '--event-handlers', 'console_direct-'], cwd=ws,
+    built = subprocess.run([COLCON, 'build', '--event-handlers', 'console_direct-'], cwd=ws,
                            capture_output=True, text=True, timeout=300)
     assert built.returncode == 0, built.stdout[-3000:] + built.stderr[-3000:]
     return ws / 'install' / 'merlin'
@@ -56,7 +60,7 @@ def test_installed_executable_runs_and_finds_its_share_dir(workspace):
 
 def test_package_xml_declares_every_runtime_dependency():
     text = (ROOT / 'package.xml').read_text()
-    for dep in ['rclpy', 'nav_msgs', 'geometry_msgs', 'diagnostic_msgs', 'rosgraph_msgs',
+    for dep in ['rclpy', 'std_msgs', 'nav_msgs', 'geometry_msgs', 'diagnostic_msgs', 'rosgraph_msgs',
                 'rcl_interfaces', 'python3-numpy', 'python3-scipy', 'python3-yaml',
                 'python3-matplotlib', 'python3-serial', 'launch_ros']:
         assert f'<exec_depend>{dep}</exec_depend>' in text, dep
