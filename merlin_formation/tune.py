@@ -8,11 +8,13 @@
 On a ROS install the same program is ``ros2 run merlin tune ...``.  Every
 call takes ``--json`` (one JSON object on stdout) and ``--plot DIR`` (PNG
 figures like Figs. 3.7-3.11).  Exit codes: 0 done, 1 not stable with
-``--fail-unstable``, 2 bad input (one clear line on stderr, no traceback).
+``--fail-unstable``, 2 bad input (one clear line on stderr, no traceback),
+3 numerical failure of a root finder (a bug: please report the command).
 """
 import argparse
 import json
 import math
+import os
 import sys
 
 from merlin_formation import gains
@@ -20,12 +22,27 @@ from merlin_formation import stability as S
 
 PROG = 'merlin tune'
 
+#: Smallest non-zero ``|d|`` accepted: ``|kT / d|`` must stay a float for ``|kT| <= 1e12``.
+D_TINY = 1e-290
+
 
 class UsageError(Exception):
     """Bad command-line input; the message names the option and the bound."""
 
 
 class _Parser(argparse.ArgumentParser):
+    """Raises :class:`UsageError` instead of exiting; records the options that take a value."""
+
+    def __init__(self, *args, **kw):
+        super().__init__(*args, **kw)
+        self.value_options = set()
+
+    def add_argument(self, *args, **kw):
+        action = super().add_argument(*args, **kw)
+        if action.nargs is None:                   # one value (not store_true, not --help)
+            self.value_options.update(action.option_strings)
+        return action
+
     def error(self, message):
         raise UsageError(message)
 
@@ -169,7 +186,9 @@ def _gain_lines(r):
     bound = 'pi/2' if r['equation'] == '3.15' else 'r sin(r)'
     lines = [f"  k = {r['k']:.6g} 1/s, d = {r['d']:.6g}:  kT = {r['kT']:.6g}, bound {bound} = "
              f"{r['kT_bound']:.6g} (Eq. {r['equation']})"]
-    if r['margin'] is not None:
+    if r['k'] <= 0.0:
+        lines.append('  NOT stable: k <= 0 (Thm 3.2 needs k > 0)')
+    elif r['margin'] is not None:
         lines.append(f"  {'stable' if r['stable'] else 'NOT stable'}, margin {r['margin']:.1%} "
                      f"(k < {r['k_max']:.6g} 1/s at this delay; delay < {r['delay_max']:.6g} s "
                      f"at this k)")
@@ -277,7 +296,34 @@ def _validate(ns):
     d = 0.0 if ns.d is None else _finite('--d', ns.d)
     if not -1.0 < d < 1.0:
         raise UsageError(f'--d must satisfy -1 < d < 1 (Eq. 3.23), got {d}')
+    if 0.0 < abs(d) < D_TINY:
+        # the real-root bracket of the library walks out to |kT/d|, beyond the float range
+        raise UsageError(f'--d must be 0 or satisfy {D_TINY:g} <= |d| < 1, got {d}')
     return 'check', {'k': k, 'd': d}, T
+
+
+def _join_negative_values(argv, parser):
+    """``--d -1e-3`` -> ``--d=-1e-3``.
+
+    argparse takes only ``-1`` / ``-0.5``-like tokens for negative numbers;
+    ``-1e-3``, ``-inf`` or ``-nan`` after an option would be read as an
+    unknown option ("expected one argument").
+    """
+    out, i = [], 0
+    while i < len(argv):
+        a = argv[i]
+        if a in parser.value_options and i + 1 < len(argv) and argv[i + 1].startswith('-'):
+            try:
+                float(argv[i + 1])
+            except ValueError:
+                pass
+            else:
+                out.append(f'{a}={argv[i + 1]}')
+                i += 2
+                continue
+        out.append(a)
+        i += 1
+    return out
 
 
 def _strip_ros_args(argv):
@@ -298,7 +344,8 @@ def main(args=None):
     argv = _strip_ros_args(list(sys.argv if args is None else args)[1:])
     want_json = '--json' in argv
     try:
-        ns = build_parser().parse_args(argv)
+        parser = build_parser()
+        ns = parser.parse_args(_join_negative_values(argv, parser))
         mode, vals, T = _validate(ns)
         if mode == 'recommend':
             rep = recommend(T)
@@ -319,18 +366,29 @@ def main(args=None):
     except SystemExit as exc:                      # --help
         return int(exc.code or 0)
     except (UsageError, ValueError, OSError) as exc:
-        msg = f'{PROG}: error: {exc}'
-        if want_json:
-            print(json.dumps({'error': str(exc)}))
-        sys.stderr.write(msg + '\n')
-        return 2
+        return _fail(str(exc), want_json, 2)
+    except ArithmeticError as exc:                 # a root finder gave up: not the user's fault
+        return _fail(f'numerical failure ({exc}); please report the command line', want_json, 3)
     if want_json:
-        print(json.dumps(_clean(rep)))
+        _emit(json.dumps(_clean(rep)))
     else:
-        print(format_text(rep))
-        for f in rep.get('plots', []):
-            print(f'wrote {f}')
+        _emit('\n'.join([format_text(rep)] + [f'wrote {f}' for f in rep.get('plots', [])]))
     return 1 if ns.fail_unstable and not rep['stable'] else 0
+
+
+def _emit(text):
+    """Print to stdout; a closed pipe (``merlin tune ... | head -1``) is not an error."""
+    try:
+        print(text, flush=True)
+    except BrokenPipeError:
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no error at exit
+
+
+def _fail(message, want_json, code):
+    if want_json:
+        _emit(json.dumps({'error': message}))
+    sys.stderr.write(f'{PROG}: error: {message}\n')
+    return code
 
 
 if __name__ == '__main__':

@@ -80,12 +80,22 @@ def plot_pd_chart(path, kT, d, n=160):
     return _save(fig, path)
 
 
+def _kT_grid(n, *ds):
+    """``n`` gains in ``(0, 2]`` plus the optimum of each ``d`` (the cusp of ``a~``, Thm 3.3).
+
+    Without the optimum a sampled curve misses the minimum (e.g. ``-2`` at
+    ``d = -e^-2``, Thm 3.5) by a sizeable amount: ``a~`` has a square-root
+    (cube-root at Thm 3.5) cusp there.
+    """
+    return np.union1d(np.linspace(0.002, 2.0, n), [S.optimal_k(dd)[0] for dd in ds])
+
+
 def _k_a_panel(ax, d, chosen=None):
     a = np.linspace(-5.0, 0.5, 400)
     ax.plot(S.psi(a, d), a, color='tab:blue', lw=1.5, label='Psi (b = 0)')
     kp, ap, _ = S.phi_curve(d, b_max=3.0 * math.pi, a_range=(-5.0, 0.5), n_b=240, n_a=300)
     ax.plot(kp, ap, '.', color='tab:orange', ms=1.5, label='Phi (b != 0)')
-    ks = np.linspace(0.002, 2.0, 120)
+    ks = _kT_grid(120, d)
     ax.plot(ks, S.rightmost_curve(ks, d), 'k--', lw=1.0, label='rightmost a~(k, d)')
     for p in S.intersections(d):
         ax.plot([p.k], [p.a], 'o', mfc='none', mec='k', ms=7)
@@ -120,11 +130,12 @@ def plot_k_a_plane(path, kT, d):
 
 def plot_rightmost(path, kT, d):
     """Fig. 3.10: real part of the rightmost root ``a~(kT, d)`` over ``kT`` (Thm 3.3)."""
-    ks = np.linspace(0.002, 2.0, 200)
+    curves = ((0.0, 'd = 0'), (-_E2, 'd = -e^-2'), (-0.3, 'd = -0.3'), (0.3, 'd = 0.3'))
+    ks = _kT_grid(200, d, *(dd for dd, _ in curves))
     fig, ax = plt.subplots(figsize=(6.4, 4.8))
-    for dd, lab in ((0.0, 'd = 0'), (-_E2, 'd = -e^-2'), (-0.3, 'd = -0.3'), (0.3, 'd = 0.3')):
+    for dd, lab in curves:
         ax.plot(ks, S.rightmost_curve(ks, dd), lw=1.3, label=lab)
-    if all(abs(d - x) > 1e-12 for x in (0.0, -_E2, -0.3, 0.3)):
+    if all(abs(d - x) > 1e-12 for x, _ in curves):
         ax.plot(ks, S.rightmost_curve(ks, d), 'k--', lw=1.0, label=f'd = {d:.4g}')
     ax.plot([kT], [S.rightmost_curve(np.array([kT]), d)[0]], **_STAR, label='chosen')
     ax.axhline(-2.0, color='grey', lw=0.6, ls=':')

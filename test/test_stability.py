@@ -5,6 +5,7 @@ just outside, roots against an argument-principle count and against the
 decay rate of the integrated DDE (3.20).
 """
 import math
+import signal
 
 import numpy as np
 import pytest
@@ -238,6 +239,32 @@ def test_bad_input_names_argument(bad):
     (name,) = bad
     with pytest.raises(ValueError, match=name):
         S.rightmost_root(args['k'], args['d'], args['T'])
+
+
+class _Hang(Exception):
+    pass
+
+
+def _raise_hang(*_):
+    raise _Hang
+
+
+@pytest.mark.xfail(strict=True, raises=_Hang, reason=(
+    'known defect in roots._real_roots: for d < 0 with |d| < kT / DBL_MAX (negative '
+    'subnormal d, which hypothesis draws for the property test above) the bracket walk '
+    'towards -inf overflows and never ends; merlin tune refuses 0 < |d| < 1e-290 meanwhile'))
+@pytest.mark.parametrize('d', [-5e-324, -2.2250738585e-313])
+def test_tiny_negative_d_terminates(d):
+    """The real root ``a ~ kT/d`` is beyond the float range: skip it, do not hang (<= 2 s)."""
+    old = signal.signal(signal.SIGALRM, _raise_hang)
+    signal.setitimer(signal.ITIMER_REAL, 2.0)
+    try:
+        root = S.rightmost_root(1.0, d, 1.0)
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0.0)
+        signal.signal(signal.SIGALRM, old)
+    w0 = complex(lambertw(-1.0, 0))                 # |d| ~ 0: the P-type root W_0(-kT)/T
+    assert abs(root - complex(w0.real, abs(w0.imag))) < 1e-8
 
 
 # --------------------------------------------------------------------------
