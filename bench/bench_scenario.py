@@ -7,7 +7,7 @@ Targets: >= 5x real time with 1 leader + 4 followers (results still correct),
     .venv/bin/python bench/bench_scenario.py --only 4
 
 "Correct" means the DDS run agrees with the offline simulator within the
-tolerance of test_ros_formation.py (mean rho 1 cm, mean alpha 0.5 deg).  The
+tolerance of test_ros_formation.py (mean rho 1 mm, mean alpha 0.05 deg).  The
 1 + 4 run is the main job exactly as users start it (with MCAP recording);
 the 1 + 20 run is a generated scenario (a two-level tree on a straight leader
 path), run both with and without recording.  The free-running runs drop the
@@ -88,13 +88,13 @@ def report(label, got, scenario):
     d_rho = max(abs(got['followers'][f]['rho_mean'] - w['rho_mean']) for f, w in want.items())
     d_alpha = max(abs(got['followers'][f]['alpha_mean'] - w['alpha_mean'])
                   for f, w in want.items())
-    ok = d_rho < 0.01 and d_alpha < math.radians(0.5)
+    ok = d_rho < 0.001 and d_alpha < math.radians(0.05)
     rss = got['peak_rss_mb']
     worst = max(rss, key=rss.get)
     print(f'{label}: real-time factor {got["real_time_factor"]:.1f}x '
           f'({scn.duration:g} s sim in {got["wall_time"]:.1f} s wall, {len(rss)} processes); '
-          f'vs offline: max |d rho_mean| {d_rho * 100:.3f} cm, max |d alpha_mean| '
-          f'{math.degrees(d_alpha):.3f} deg -> {"correct" if ok else "NOT within tolerance"}; '
+          f'vs offline: max |d rho_mean| {d_rho:.1e} m, max |d alpha_mean| '
+          f'{math.degrees(d_alpha):.1e} deg -> {"correct" if ok else "NOT within tolerance"}; '
           f'peak RSS per process: max {rss[worst]:.1f} MB ({worst}), '
           f'median {sorted(rss.values())[len(rss) // 2]:.1f} MB')
     cpu = {}
@@ -113,6 +113,7 @@ def main():
     a = ap.parse_args()
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     tmp = Path(tempfile.mkdtemp(prefix='merlin-bench-'))
+    print(f'{os.cpu_count()} CPUs; 1-minute load average {os.getloadavg()[0]:.2f} at the start')
     if a.only in (None, '4'):
         report('1 leader + 4 followers (v_formation, recording)',
                run('v_formation', tmp / 'v4'), 'v_formation')
@@ -125,6 +126,7 @@ def main():
         y = tree_20(tmp / 'tree20.yaml')
         report('1 leader + 20 followers (no recording)', run(y, tmp / 't20n', '--no-record'), y)
         report('1 leader + 20 followers (recording)', run(y, tmp / 't20r'), y)
+    print(f'1-minute load average {os.getloadavg()[0]:.2f} at the end')
 
 
 if __name__ == '__main__':

@@ -108,7 +108,9 @@ def lambertw(z, k=0, tol=1e-8):
         return complex(-1.0, 0.0)                   # branch point: W_0 = W_-1 = -1
     if k == 0:
         if abs(z + _EXPN1) < 0.3:
-            p = cmath.sqrt(2.0 * (math.e * z + 1.0))
+            # 2 (e z + 1) by parts: Python's complex + float would turn Im = -0.0 into +0.0
+            # and put z just below the branch cut on the upper side (scipy keeps the sign)
+            p = cmath.sqrt(complex(2.0 * (math.e * z.real + 1.0), 2.0 * math.e * z.imag))
             w = -1.0 + p - p * p / 3.0              # series around the branch point (4.22 of Corless)
         elif -1.0 < z.real < 1.5 and abs(z.imag) < 1.0 and -2.5 * abs(z.imag) - 0.2 < z.real:
             w = (z * ((12.85106382978723404255 * z + 12.34042553191489361902) * z + 1.0)
@@ -209,6 +211,8 @@ def _real_roots(kap, d):
         step = 1.0                                           # walk out until f has sign s
         while True:
             b = towards + math.copysign(step, a)
+            if not math.isfinite(b):
+                return None                                  # the root is beyond the floats
             if math.copysign(1.0, f(b)) == s:
                 return b
             towards, step = b, 2.0 * step
@@ -222,8 +226,10 @@ def _real_roots(kap, d):
             continue
         if not math.isfinite(lo):
             lo = finite(lo, hi if math.isfinite(hi) else 0.0, s_lo)
-        if not math.isfinite(hi):
+        if lo is not None and not math.isfinite(hi):
             hi = finite(hi, lo, s_hi)
+        if lo is None or hi is None:
+            continue               # e.g. d = -1e-320: Psi(a) = kT only at |a| ~ kT/|d| > 1e308
         roots.append((_bisect(f, lo, hi), 1))
     return roots
 

@@ -22,10 +22,6 @@ from merlin_formation import stability as S
 
 PROG = 'merlin tune'
 
-#: Smallest non-zero ``|d|`` accepted: ``|kT / d|`` must stay a float for ``|kT| <= 1e12``.
-D_TINY = 1e-290
-
-
 class UsageError(Exception):
     """Bad command-line input; the message names the option and the bound."""
 
@@ -296,9 +292,6 @@ def _validate(ns):
     d = 0.0 if ns.d is None else _finite('--d', ns.d)
     if not -1.0 < d < 1.0:
         raise UsageError(f'--d must satisfy -1 < d < 1 (Eq. 3.23), got {d}')
-    if 0.0 < abs(d) < D_TINY:
-        # the real-root bracket of the library walks out to |kT/d|, beyond the float range
-        raise UsageError(f'--d must be 0 or satisfy {D_TINY:g} <= |d| < 1, got {d}')
     return 'check', {'k': k, 'd': d}, T
 
 

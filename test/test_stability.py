@@ -249,11 +249,7 @@ def _raise_hang(*_):
     raise _Hang
 
 
-@pytest.mark.xfail(strict=True, raises=_Hang, reason=(
-    'known defect in roots._real_roots: for d < 0 with |d| < kT / DBL_MAX (negative '
-    'subnormal d, which hypothesis draws for the property test above) the bracket walk '
-    'towards -inf overflows and never ends; merlin tune refuses 0 < |d| < 1e-290 meanwhile'))
-@pytest.mark.parametrize('d', [-5e-324, -2.2250738585e-313])
+@pytest.mark.parametrize('d', [-5e-324, -2.2250738585e-313, -1e-300])
 def test_tiny_negative_d_terminates(d):
     """The real root ``a ~ kT/d`` is beyond the float range: skip it, do not hang (<= 2 s)."""
     old = signal.signal(signal.SIGALRM, _raise_hang)

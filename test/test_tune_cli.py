@@ -352,7 +352,6 @@ BAD = [
     (['--delay', 0.8, '--k', 'inf'], ['--k', 'finite', 'inf']),
     (['--delay', 0.8, '--k', 1, '--d', 'nan'], ['--d', 'finite', 'nan']),
     (['--delay', 0.8, '--k', 1e13], ['|k*T|', '8e+12', '1e+12']),
-    (['--delay', 0.8, '--k', 1, '--d', '-5e-324'], ['--d', '1e-290', '-5e-324']),
     ([], ['required', '--delay']),
     (['--k', 1], ['required', '--delay']),
     (['--delay'], ['--delay', 'expected one argument']),
@@ -504,7 +503,7 @@ def test_subprocess_check_with_ros_args(capsys):
 def test_subprocess_bad_input_has_no_traceback():
     for args, words in [(['--delay', 'nan'], ['--delay', 'nan']),
                         (['--delay', 0.8, '--k', 1, '--d', 1], ['--d', '-1 < d < 1']),
-                        (['--delay', 0.8, '--k', 1, '--d', -1e-300], ['--d', '1e-290'])]:
+                        (['--delay', 0.8, '--k', 1, '--d', -1.0], ['--d', '-1 < d < 1'])]:
         p = merlin(*args)
         assert p.returncode == 2 and p.stdout == ''
         assert 'Traceback' not in p.stderr
