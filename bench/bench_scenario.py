@@ -10,7 +10,9 @@ Targets: >= 5x real time with 1 leader + 4 followers (results still correct),
 tolerance of test_ros_formation.py (mean rho 1 mm, mean alpha 0.05 deg).  The
 1 + 4 run is the main job exactly as users start it (with MCAP recording);
 the 1 + 20 run is a generated scenario (a two-level tree on a straight leader
-path), run both with and without recording.  The free-running runs drop the
+path), run without and with recording, every node in its own process, and
+once more with the 20 delay buffers (links, not robots) five to a process
+(``merlin scenario --group-buffers 5``).  The free-running runs drop the
 lockstep and let /clock run at a fixed rate, to show where that stops being
 correct.
 """
@@ -100,7 +102,7 @@ def report(label, got, scenario):
     cpu = {}
     for label, sec in got['cpu_seconds'].items():
         kind = label.rsplit('_', 1)[-1] if '_' in label else label
-        kind = 'delay_buffer' if label.endswith('delay_buffer') else kind
+        kind = 'delay_buffer' if 'delay_buffer' in label else kind
         cpu.setdefault(kind, []).append(sec)
     print('    CPU seconds per process: ' + ', '.join(
         f'{k} {sum(v) / len(v):.1f}' + (f' (x{len(v)})' if len(v) > 1 else '')
@@ -126,6 +128,8 @@ def main():
         y = tree_20(tmp / 'tree20.yaml')
         report('1 leader + 20 followers (no recording)', run(y, tmp / 't20n', '--no-record'), y)
         report('1 leader + 20 followers (recording)', run(y, tmp / 't20r'), y)
+        report('1 leader + 20 followers (recording, delay buffers 5 to a process)',
+               run(y, tmp / 't20g', '--group-buffers', '5'), y)
     print(f'1-minute load average {os.getloadavg()[0]:.2f} at the end')
 
 

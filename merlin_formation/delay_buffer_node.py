@@ -53,11 +53,13 @@ class DelayBufferNode(Node):
         self.create_subscription(Odometry, 'input', self.on_input, 50)
         self.diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.add_on_set_parameters_callback(self.on_set)
-        self.create_timer(cfg.ts / 2.0, self.release)
         if self.get_parameter('use_sim_time').value:
+            # every /clock tick releases (on_clock): no release timer to wake up as well
             self.ack = Header(frame_id=self.get_fully_qualified_name())
             self.ack_pub = self.create_publisher(Header, '/clock_ack', 50)
             self.create_subscription(Clock, '/clock', self.on_clock, 50)
+        else:
+            self.create_timer(cfg.ts / 2.0, self.release)
         self.create_timer(1.0, self.report)
         self.get_logger().info(
             f'delays {cfg.delay_min}-{cfg.delay_max} s (up to {cfg.effective_max:.3f} s after '

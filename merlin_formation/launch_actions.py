@@ -14,5 +14,6 @@ def scenario_actions(name_or_path, summary_file=None):
             params.append({'use_sim_time': True})
         actions.append(Node(package='merlin', executable=spec.executable, name=spec.name,
                             namespace=spec.namespace or None, parameters=params,
-                            remappings=list(spec.remappings), output='screen'))
+                            remappings=list(spec.remappings), arguments=list(spec.arguments),
+                            output='screen'))
     return actions

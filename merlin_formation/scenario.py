@@ -248,11 +248,14 @@ class NodeSpec:
     namespace: str
     remappings: Tuple[Tuple[str, str], ...] = ()
     parameters: Tuple[Tuple[str, object], ...] = ()
+    arguments: Tuple[str, ...] = ()      # program arguments before --ros-args
+    nodes: int = 1                       # nodes in the process (delay_buffer --link ...)
+    label: str = ''                      # log name, when namespace + name do not tell
 
     def ros_args(self, params_file, use_sim_time=True):
-        """``--ros-args ...`` for this node; the simulator itself never uses sim time."""
+        """Arguments, then ``--ros-args ...``; the simulator itself never uses sim time."""
         use_sim_time = use_sim_time and self.executable != 'sim'
-        args = ['--ros-args', '-r', f'__node:={self.name}']
+        args = list(self.arguments) + ['--ros-args', '-r', f'__node:={self.name}']
         if self.namespace:
             args += ['-r', f'__ns:={self.namespace}']
         args += ['--params-file', str(params_file)]
@@ -276,8 +279,14 @@ def _param_text(v):
     return repr(v)
 
 
-def node_specs(scn, summary_file=None, sim_overrides=(), extra_subscribers=0):
+def node_specs(scn, summary_file=None, sim_overrides=(), extra_subscribers=0,
+               group_buffers=0):
     """Every node of the scenario, each to run in its own process.
+
+    With ``group_buffers = n > 0`` the delay buffers share processes, up to
+    ``n`` per process (one node per link, ``delay_buffer --link
+    NS:INPUT:OUTPUT ...``), which saves a process and a DDS participant per
+    link in large formations.
 
     The same list feeds the ``scenario`` runner and the launch file.  The
     simulator is told how many subscribers each ``odom`` topic will have
@@ -307,8 +316,19 @@ def node_specs(scn, summary_file=None, sim_overrides=(), extra_subscribers=0):
     if summary_file:
         mon.append(('summary_file', str(summary_file)))
     specs.append(NodeSpec('monitor', 'monitor', '', parameters=tuple(mon)))
+    buffers = [s for s in specs if s.executable == 'delay_buffer']
+    if group_buffers > 0 and buffers:
+        specs = [s for s in specs if s.executable != 'delay_buffer']
+        for i in range(0, len(buffers), group_buffers):
+            group = buffers[i:i + group_buffers]
+            links = tuple(a for b in group
+                          for a in ('--link', f'{b.namespace}:{dict(b.remappings)["input"]}:'
+                                              f'{dict(b.remappings)["output"]}'))
+            # the node name stays delay_buffer: the params file's keys must match
+            specs.insert(1, NodeSpec('delay_buffer', 'delay_buffer', '', arguments=links,
+                                     nodes=len(group), label=f'delay_buffers{i // group_buffers}'))
     sim_params = (('duration', scn.duration),
                   ('expect_subscribers', [expect[r] + extra_subscribers for r in scn.robots]),
-                  ('expect_acks', sum(1 for s in specs if s.executable == 'delay_buffer')))
+                  ('expect_acks', len(buffers)))
     sim = NodeSpec('sim', 'sim', '', parameters=sim_params + tuple(sim_overrides))
     return [sim] + specs

@@ -40,6 +40,9 @@ def parse_args(argv):
                     help='sim seconds per wall second; 0 = as fast as lockstep allows (default)')
     ap.add_argument('--free-run', action='store_true',
                     help='free-running clock at --rate instead of lockstep (needs --rate > 0)')
+    ap.add_argument('--group-buffers', type=int, nargs='?', const=5, default=0, metavar='N',
+                    help='run the delay buffers N to a process (one node per link; N = 5 '
+                         'without a value); default: one process per node, as on robots')
     ap.add_argument('--offline', action='store_true',
                     help='run the offline simulator instead of ROS nodes')
     ap.add_argument('--no-record', action='store_true', help='do not write the MCAP bag')
@@ -97,7 +100,7 @@ class Processes:
 
     def start(self, spec, params_file):
         cmd = [sys.executable, '-m', 'merlin', spec.executable] + spec.ros_args(params_file)
-        label = (spec.namespace.strip('/') + '_' if spec.namespace else '') + spec.name
+        label = spec.label or (spec.namespace.strip('/') + '_' if spec.namespace else '') + spec.name
         logf = open(self.out / 'logs' / f'{label}.log', 'w')
         p = subprocess.Popen(cmd, stdout=logf, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                              start_new_session=True)
@@ -200,7 +203,8 @@ def run_ros(scn, args, out):
     specs = S.node_specs(scn, summary_file=summary_file,
                          sim_overrides=(('rate', float(args.rate)),
                                         ('lockstep', not args.free_run)),
-                         extra_subscribers=1 if record else 0)
+                         extra_subscribers=1 if record else 0,
+                         group_buffers=args.group_buffers)
     dds_environment(out, len(specs) + 1)
     rclpy.init(args=[])
     procs = Processes(out)
@@ -297,6 +301,9 @@ def main(args=None):
         scn = S.load(a.scenario)
         if a.duration is not None and not a.duration > scn.ts:
             raise S.ScenarioError(f'--duration {a.duration} must be > ts = {scn.ts} s')
+        if a.group_buffers < 0:
+            raise S.ScenarioError(f'--group-buffers {a.group_buffers} must be >= 1 '
+                                  '(links per process)')
         if a.rate < 0 or (a.free_run and not a.rate > 0):
             raise S.ScenarioError(f'--rate {a.rate} must be >= 0, and > 0 with --free-run')
         check(scn)

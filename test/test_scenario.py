@@ -67,6 +67,27 @@ def test_node_list_one_process_per_node_with_the_right_wiring():
     args = next(s for s in specs if s.executable == 'follower').ros_args('f.yaml')
     assert args[:3] == ['--ros-args', '-r', '__node:=follower'] and 'use_sim_time:=true' in args
     assert 'use_sim_time:=true' not in sim.ros_args('f.yaml')
+    assert dict(sim.parameters)['expect_acks'] == 4
+
+
+def test_grouped_delay_buffers_share_one_process_with_one_link_each():
+    from merlin_formation.delay_buffer_node import parse_links
+    scn = S.load('v_formation')
+    specs = S.node_specs(scn, group_buffers=3)
+    buffers = [s for s in specs if s.executable == 'delay_buffer']
+    assert sorted(b.nodes for b in buffers) == [1, 3]
+    assert len({b.label for b in buffers}) == 2                 # one log file each
+    links = []
+    for b in buffers:
+        got, rest = parse_links(b.ros_args('f.yaml'))
+        assert rest[0] == '--ros-args' and 'use_sim_time:=true' in rest
+        # nodes keep their name, so that /merlin4/delay_buffer: keys in the file apply
+        assert [a for a in rest if a.startswith('__node:=')] == ['__node:=delay_buffer']
+        links += got
+    assert ('/merlin4', '/merlin3/odom', '/merlin4/leader/odom') in links and len(links) == 4
+    sim = next(s for s in specs if s.executable == 'sim')
+    assert dict(sim.parameters)['expect_acks'] == 4          # one ack per node, not per process
+    assert len(specs) == len(S.node_specs(scn)) - 2
 
 
 def test_without_buffers_followers_hear_the_leader_directly():
