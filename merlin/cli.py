@@ -5,10 +5,15 @@ has no ros2cli, so in a venv ``merlin <name> --ros-args ...`` runs the very
 same ``main(args)``: the list of programs is the package's console-script
 entry points, declared once in ``setup.py``.
 """
+import os
+import signal
 import sys
 from importlib import metadata
 
 DIST = 'merlin'
+
+#: Set by ``merlin scenario`` / ``merlin hil`` for the node processes they start.
+PARENT_ENV = 'MERLIN_PARENT_PID'
 
 
 def executables():
@@ -28,8 +33,29 @@ def _usage(progs):
             'On a ROS install, `ros2 run merlin <executable> ...` is the same program.\n')
 
 
+def die_with_parent():
+    """Stop (SIGINT: a clean shutdown) when the starting runner dies, even by SIGKILL.
+
+    Only for processes started with :data:`PARENT_ENV` set, and only on
+    Linux (``prctl(PR_SET_PDEATHSIG)``); elsewhere this does nothing.  A
+    runner killed mid-run then leaves no nodes behind on the DDS domain.
+    """
+    ppid = os.environ.get(PARENT_ENV)
+    if not ppid or not sys.platform.startswith('linux'):
+        return
+    try:
+        import ctypes
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, int(signal.SIGINT), 0, 0, 0)    # PR_SET_PDEATHSIG = 1
+    except (OSError, AttributeError):
+        return
+    if str(os.getppid()) != ppid:                      # the runner died before prctl
+        os.kill(os.getpid(), signal.SIGINT)
+
+
 def main(argv=None):
     argv = list(sys.argv[1:] if argv is None else argv)
+    die_with_parent()
     progs = executables()
     if not argv or argv[0] in ('-h', '--help', 'help'):
         sys.stdout.write(_usage(progs))

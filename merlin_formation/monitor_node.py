@@ -12,6 +12,7 @@ std of rho and alpha after ``settle_time``) to ``summary_file`` as JSON.
 """
 import json
 import math
+import os
 import sys
 
 from diagnostic_msgs.msg import DiagnosticArray
@@ -55,6 +56,8 @@ class MonitorNode(Node):
             raise StartupError(f'monitor: {exc}') from None
         self.settle = values['settle_time']
         self.summary_file = values['summary_file']
+        self.duration = values['duration']
+        self.final = False         # every robot's odometry reached duration: summary written
         self.hist = {r: StateHistory(5.0) for r in values['robots']}
         self.series = {f: ([], [], []) for _, f in self.links}      # t, rho, alpha
         self.view = {f: {} for _, f in self.links}                  # last formation values
@@ -83,6 +86,11 @@ class MonitorNode(Node):
             fs = self.hist[f].at(s.t)
             if fs is not None:
                 self._sample(f, fs)
+        if self.duration and not self.final and s.t >= self.duration - 1e-9 and all(
+                h.newest is not None and h.newest.t >= self.duration - 1e-9
+                for h in self.hist.values()):
+            self.final = True
+            self.write_summary()       # complete: the runner waits for this file
 
     def _sample(self, f, fs):
         ts, rho, alpha = self.series[f]
@@ -128,12 +136,18 @@ class MonitorNode(Node):
             out[f] = s
         return {'followers': out, 'settle_time': self.settle, 'duration': self.t}
 
-    def close(self):
+    def write_summary(self):
         s = self.summary()
-        sys.stdout.write(format_table(s['followers'], self.settle) + '\n')
         if self.summary_file:
-            with open(self.summary_file, 'w') as fh:
+            tmp = self.summary_file + '.tmp'
+            with open(tmp, 'w') as fh:
                 json.dump(s, fh, indent=2)
+            os.replace(tmp, self.summary_file)      # readers never see half a file
+        return s
+
+    def close(self):
+        s = self.write_summary()
+        sys.stdout.write(format_table(s['followers'], self.settle) + '\n')
 
 
 def main(args=None):

@@ -112,6 +112,8 @@ MONITOR = (
     Param('links', [''], 'formation links as "leader>follower"'),
     Param('settle_time', 20.0, 'statistics start after this time', 's', 0.0, 1e7),
     Param('summary_file', '', 'write the JSON summary here at exit (empty = no file)'),
+    Param('duration', 0.0, 'also write the summary as soon as every robot\'s odometry reached '
+          'this sim time (0 = only at exit)', 's', 0.0, 1e7),
     Param('period', 1.0, 'table print period (wall clock)', 's', 0.0, 3600.0),
 )
 

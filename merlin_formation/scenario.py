@@ -312,7 +312,7 @@ def node_specs(scn, summary_file=None, sim_overrides=(), extra_subscribers=0,
                                   remappings=(('leader/odom', f'/{lk.leader}/odom'),)))
     mon = [('robots', list(scn.robots)),
            ('links', [f'{lk.leader}>{lk.follower}' for lk in scn.links]),
-           ('settle_time', scn.settle_time)]
+           ('settle_time', scn.settle_time), ('duration', scn.duration)]
     if summary_file:
         mon.append(('summary_file', str(summary_file)))
     specs.append(NodeSpec('monitor', 'monitor', '', parameters=tuple(mon)))

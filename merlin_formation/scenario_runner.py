@@ -102,8 +102,10 @@ class Processes:
         cmd = [sys.executable, '-m', 'merlin', spec.executable] + spec.ros_args(params_file)
         label = spec.label or (spec.namespace.strip('/') + '_' if spec.namespace else '') + spec.name
         logf = open(self.out / 'logs' / f'{label}.log', 'w')
+        # the node stops if this runner dies (merlin.cli.die_with_parent)
+        env = dict(os.environ, MERLIN_PARENT_PID=str(os.getpid()))
         p = subprocess.Popen(cmd, stdout=logf, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                             start_new_session=True)
+                             start_new_session=True, env=env)
         self.procs.append((label, p, logf))
         return p
 
@@ -199,6 +201,8 @@ def run_ros(scn, args, out):
     duration = scn.duration if args.duration is None else args.duration
     scn.duration = duration
     summary_file = out / 'summary.json'
+    if summary_file.exists():
+        summary_file.unlink()                     # an older run's, in the same --out
     record = not args.no_record
     specs = S.node_specs(scn, summary_file=summary_file,
                          sim_overrides=(('rate', float(args.rate)),
@@ -235,6 +239,11 @@ def run_ros(scn, args, out):
                     + (f'  ({rtf:.1f}x real time)' if rtf else '  (waiting for discovery)'))
         rtf = rec.real_time_factor()
         wall = rec.wall_elapsed()
+        # the monitor writes its summary once it has every robot's last odometry;
+        # stopping it earlier would cut samples that are still in its queue
+        end = time.monotonic() + 30.0
+        while not summary_file.is_file() and time.monotonic() < end and not procs.dead():
+            ex.spin_once(timeout_sec=0.05)
         usage = procs.usage()
     finally:
         procs.stop()

@@ -74,7 +74,7 @@ def test_scenario_with_node_processes_reaches_the_offline_result(tmp_path):
     try:
         stdout = runner.communicate(timeout=400)[0]
     finally:
-        runner.kill()
+        runner.kill()                  # its nodes follow it (merlin.cli.die_with_parent)
     watcher.join(10)
     err = ''.join(err_lines)
     assert runner.returncode == 0, err[-3000:]
@@ -84,7 +84,7 @@ def test_scenario_with_node_processes_reaches_the_offline_result(tmp_path):
     want = simulate(scn, duration=40.0).summary(scn)['followers']
     for f, w in want.items():
         g = got['followers'][f]
-        assert g['samples'] >= w['samples'] - 1, (f, g['samples'], w['samples'])
+        assert g['samples'] == w['samples'], (f, g['samples'], w['samples'])   # none lost
         assert abs(g['rho_mean'] - w['rho_mean']) < RHO_TOL, (f, g, w)
         assert abs(g['alpha_mean'] - w['alpha_mean']) < ALPHA_TOL, (f, g, w)
         assert g['rho_std'] < RHO_TOL, (f, g)
@@ -98,6 +98,47 @@ def test_scenario_with_node_processes_reaches_the_offline_result(tmp_path):
     assert rec['/merlin4/formation'] > 300 and rec['/merlin3/cmd_vel'] > 300
     odom = read_odometry(tmp_path / 'r' / 'bag', scn.robots)
     assert odom['merlin1'].shape[0] >= 390
+
+
+def test_nodes_stop_when_the_runner_is_killed():
+    """A runner killed by SIGKILL (a CI timeout, say) leaves no nodes on the domain."""
+    runner = subprocess.Popen([sys.executable, '-m', 'merlin', 'scenario', 'v_formation',
+                               '--no-plot', '--no-record', '--quiet', '--out', _tmp_out()],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        end = time.monotonic() + 60
+        kids = {}
+        while time.monotonic() < end and len(kids) < 11:    # sim, leader, 4 + 4, monitor
+            time.sleep(0.2)
+            kids = _children(runner.pid)
+        assert len(kids) >= 11, kids
+    finally:
+        runner.kill()
+        runner.wait()
+    end = time.monotonic() + 20
+    while time.monotonic() < end and any(os.path.exists(f'/proc/{p}') and
+                                         _state(p) != 'Z' for p in kids):
+        time.sleep(0.2)
+    alive = [c for p, c in kids.items() if os.path.exists(f'/proc/{p}') and _state(p) != 'Z']
+    for p in kids:                                       # do not leave them for other tests
+        try:
+            os.kill(p, signal.SIGKILL)
+        except OSError:
+            pass
+    assert not alive, alive
+
+
+def _tmp_out():
+    import tempfile
+    return tempfile.mkdtemp(prefix='merlin-kill-')
+
+
+def _state(pid):
+    try:
+        with open(f'/proc/{pid}/stat') as f:
+            return f.read().rsplit(')', 1)[1].split()[0]
+    except OSError:
+        return 'Z'
 
 
 def _odom(t, x, y, theta, v):
