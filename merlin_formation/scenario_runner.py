@@ -207,7 +207,7 @@ def run_ros(scn, args, out):
     specs = S.node_specs(scn, summary_file=summary_file,
                          sim_overrides=(('rate', float(args.rate)),
                                         ('lockstep', not args.free_run)),
-                         extra_subscribers=1 if record else 0,
+                         extra_subscribers=1,     # the recorder listens, bag or not
                          group_buffers=args.group_buffers)
     dds_environment(out, len(specs) + 1)
     rclpy.init(args=[])

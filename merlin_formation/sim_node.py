@@ -163,6 +163,8 @@ class SimNode(Node):
             self.get_logger().info('starting the clock')
             self.publish()
             return
+        if self.phase == 'odom' and self.duration and self.t >= self.duration - 1e-9:
+            return                 # finished: the last odometry is out, nothing to wait for
         if self.phase == 'acks' and time.monotonic() - self.waiting_since > self.lock_timeout:
             late = [n for n, t in self.acks.items() if t < self.t - 1e-9]
             self.counts['ack_timeouts'] += 1
