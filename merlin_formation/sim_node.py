@@ -102,8 +102,9 @@ class SimNode(Node):
         self.started = False
         self.waiting_since = None
         self.wall0 = None
-        self.counts = {'steps': 0, 'lockstep_timeouts': 0, 'ack_timeouts': 0, 'stale_stops': 0,
-                       'commands': 0, 'commands_old': 0}
+        self.counts = {'steps': 0, 'lockstep_timeouts': 0, 'ack_timeouts': 0, 'clock_resends': 0,
+                       'stale_stops': 0, 'commands': 0, 'commands_old': 0}
+        self.clock_sent = 0.0
         refuse_live_changes(self, 'sim')
         self.create_timer(0.05, self.poll)
         if self.rate > 0.0:
@@ -165,6 +166,12 @@ class SimNode(Node):
             return
         if self.phase == 'odom' and self.duration and self.t >= self.duration - 1e-9:
             return                 # finished: the last odometry is out, nothing to wait for
+        if self.phase == 'acks' and time.monotonic() - self.clock_sent > 0.1:
+            # a buffer whose /clock subscription matched after the tick went out (volatile
+            # topic) never saw it: send the same tick again; releasing twice is harmless
+            self.counts['clock_resends'] += 1
+            self.clock_sent = time.monotonic()
+            self.clock_pub.publish(self.clock)
         if self.phase == 'acks' and time.monotonic() - self.waiting_since > self.lock_timeout:
             late = [n for n, t in self.acks.items() if t < self.t - 1e-9]
             self.counts['ack_timeouts'] += 1
@@ -213,7 +220,7 @@ class SimNode(Node):
         if self.clock_pub is not None:
             sec_to_stamp(self.t, self.clock.clock)
             self.clock_pub.publish(self.clock)
-        self.waiting_since = time.monotonic()
+        self.waiting_since = self.clock_sent = time.monotonic()
         if self.ack_sub is not None and self.ack_sub.get_publisher_count() > 0 \
                 and not self.all_acked():
             self.phase = 'acks'
