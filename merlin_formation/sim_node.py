@@ -95,11 +95,11 @@ class SimNode(Node):
         self.acks = {}           # delay buffer -> newest acknowledged clock stamp [s]
         self.ack_sub = (self.create_subscription(Header, '/clock_ack', self.on_ack, 50)
                         if self.lockstep and self.clock_pub is not None else None)
-        self.phase = 'idle'      # 'acks': clock out, waiting for acks; 'odom': odometry out
+        # 'idle': before the start; 'acks': clock out, waiting for acks; 'odom': odometry out
+        self.phase = 'idle'
         self.clock = Clock()
         self.t = 0.0
         self.k = 0
-        self.started = False
         self.waiting_since = None
         self.wall0 = None
         self.counts = {'steps': 0, 'lockstep_timeouts': 0, 'ack_timeouts': 0, 'clock_resends': 0,
@@ -146,7 +146,7 @@ class SimNode(Node):
     # -- stepping ------------------------------------------------------------
     def poll(self):
         """Start once discovery is complete; enforce the lockstep timeout."""
-        if not self.started:
+        if self.phase == 'idle':
             missing = [r.name for r, n in zip(self.robots, self.expect)
                        if r.pub.get_subscription_count() < max(n, 1)
                        or r.sub.get_publisher_count() == 0]
@@ -159,7 +159,6 @@ class SimNode(Node):
             if missing:
                 self.get_logger().warning(f'starting without full discovery of {missing} '
                                           f'after {waited:.1f} s')
-            self.started = True
             self.wall0 = time.monotonic()
             self.get_logger().info('starting the clock')
             self.publish()

@@ -100,10 +100,10 @@ def test_scenario_with_node_processes_reaches_the_offline_result(tmp_path):
     assert odom['merlin1'].shape[0] >= 390
 
 
-def test_nodes_stop_when_the_runner_is_killed():
+def test_nodes_stop_when_the_runner_is_killed(tmp_path):
     """A runner killed by SIGKILL (a CI timeout, say) leaves no nodes on the domain."""
     runner = subprocess.Popen([sys.executable, '-m', 'merlin', 'scenario', 'v_formation',
-                               '--no-plot', '--no-record', '--quiet', '--out', _tmp_out()],
+                               '--no-plot', '--no-record', '--quiet', '--out', str(tmp_path / 'r')],
                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         end = time.monotonic() + 60
@@ -126,11 +126,6 @@ def test_nodes_stop_when_the_runner_is_killed():
         except OSError:
             pass
     assert not alive, alive
-
-
-def _tmp_out():
-    import tempfile
-    return tempfile.mkdtemp(prefix='merlin-kill-')
 
 
 def _state(pid):
