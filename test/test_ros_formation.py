@@ -102,16 +102,17 @@ def test_scenario_with_node_processes_reaches_the_offline_result(tmp_path):
 
 def test_nodes_stop_when_the_runner_is_killed(tmp_path):
     """A runner killed by SIGKILL (a CI timeout, say) leaves no nodes on the domain."""
-    runner = subprocess.Popen([sys.executable, '-m', 'merlin', 'scenario', 'v_formation',
+    # no_delay: 7 node processes, a lighter load for the tests running beside this one
+    runner = subprocess.Popen([sys.executable, '-m', 'merlin', 'scenario', 'no_delay',
                                '--no-plot', '--no-record', '--quiet', '--out', str(tmp_path / 'r')],
                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         end = time.monotonic() + 60
         kids = {}
-        while time.monotonic() < end and len(kids) < 11:    # sim, leader, 4 + 4, monitor
+        while time.monotonic() < end and len(kids) < 7:     # sim, leader, 4 followers, monitor
             time.sleep(0.2)
             kids = _children(runner.pid)
-        assert len(kids) >= 11, kids
+        assert len(kids) >= 7, kids
     finally:
         runner.kill()
         runner.wait()
