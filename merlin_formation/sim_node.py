@@ -103,6 +103,7 @@ class SimNode(Node):
         self.waiting_since = None
         self.wall0 = None
         self.counts = {'steps': 0, 'lockstep_timeouts': 0, 'ack_timeouts': 0, 'clock_resends': 0,
+                       'odom_resends': 0,
                        'stale_stops': 0, 'commands': 0, 'commands_old': 0}
         self.clock_sent = 0.0
         refuse_live_changes(self, 'sim')
@@ -179,6 +180,15 @@ class SimNode(Node):
                                       'publishing the odometry anyway')
             self.publish_odom()
             return
+        if self.lockstep and self.phase == 'odom' and self.k == 0 and \
+                time.monotonic() - self.clock_sent > 0.25:
+            # the first odometry can reach a reader that matched just after it went out
+            # (volatile topic): send it again to the robots that have not answered it
+            self.clock_sent = time.monotonic()
+            for r in self.controlled():
+                if r.answered < self.t - 1e-9:
+                    self.counts['odom_resends'] += 1
+                    r.pub.publish(r.odom)
         if self.lockstep and self.phase == 'odom' and \
                 time.monotonic() - self.waiting_since > self.lock_timeout:
             late = [r.name for r in self.controlled() if r.answered < self.t - 1e-9]

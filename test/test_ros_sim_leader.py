@@ -64,7 +64,11 @@ def test_leader_drives_its_path_and_relays_teleop(node_process, ros_node):
             tele.publish(fill_cmd(TwistStamped(), time.time(), *teleop))
         n.executor_.spin_once(timeout_sec=0.05)
 
+    end = time.monotonic() + 30.0                         # a loaded machine may be slow
     for _ in range(20):
+        tick(teleop=(2.0, 0.4))
+    while time.monotonic() < end and not (len(cmds['l1']) >= 5 and len(cmds['l2']) >= 5
+                                          and cmds['l2'][-1].twist.linear.x > 0.0):
         tick(teleop=(2.0, 0.4))
     c1, c2 = cmds['l1'][-1].twist, cmds['l2'][-1].twist
     assert (c1.linear.x, c1.angular.z) == pytest.approx((0.5, 0.5 * math.tan(0.1) / 0.5))
