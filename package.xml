@@ -28,7 +28,8 @@
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-serial</exec_depend>
-  <exec_depend>python3-rosbags</exec_depend>
+  <!-- rosdep key of rosdistro's rosdep/python.yaml (pip install rosbags); no apt package -->
+  <exec_depend>python3-rosbags-pip</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-hypothesis</test_depend>

@@ -1,10 +1,21 @@
 """Build script for the ``merlin`` ament_python package.
 
-The executables below are the single list of programs: ``ros2 run merlin
-<name>`` finds them under ``lib/merlin`` on a ROS install, and the ``merlin
-<name>`` dispatcher (``merlin/cli.py``) finds them through the same entry
-points in a plain venv.
+The executables below are the single list of programs.  Every one is an
+entry point of the private group ``merlin.executables``, through which the
+``merlin <name>`` dispatcher (``merlin/cli.py``), ``python -m merlin <name>``,
+the scenario runner and the tests find it.
+
+Console scripts (files in a ``bin/`` directory) depend on how the package is
+installed:
+
+* a wheel (``pip install .``, the venv of the README) gets only ``merlin``:
+  bare names such as ``echo`` or ``test`` would shadow system commands on
+  the PATH of an activated venv;
+* a direct ``setup.py install|develop`` (what colcon and the ROS build farm
+  run) also gets the bare names, in ``lib/merlin`` (see ``setup.cfg``), so
+  that ``ros2 run merlin <name>`` finds them.  That directory is not on PATH.
 """
+import sys
 from glob import glob
 
 from setuptools import find_packages, setup
@@ -21,12 +32,23 @@ EXECUTABLES = {
     'monitor': 'merlin_formation.monitor_node:main',
     'scenario': 'merlin_formation.scenario_runner:main',
     'tune': 'merlin_formation.tune:main',
+    'compose': 'merlin.compose:main',  # several nodes in one process (merlin scenario --compose)
     'echo': 'merlin.echo:main',  # ros2 topic echo stand-in for venvs without ros2cli
+    'param': 'merlin.param:main',  # ros2 param get|set|list|describe stand-in
+    'topic': 'merlin.topic:main',  # ros2 topic list|pub|echo stand-in
     # merlin_bridge (MERLIN protocol v1)
     'bridge': 'merlin_bridge.bridge_node:main',
     'robot_emulator': 'merlin_bridge.emulator_node:main',
     'hil': 'merlin_bridge.hil:main',  # follower through bridge + emulator vs the offline sim
+    # merlin_convoy (Ch. 4 readiness)
+    'readiness': 'merlin_convoy.readiness_cli:main',
 }
+
+#: ``setup.py install`` / ``setup.py develop`` run directly (colcon, bloom): the
+#: scripts go to ``lib/merlin`` (``setup.cfg``), where ``ros2 run`` looks.  pip
+#: builds a wheel instead (``bdist_wheel`` / ``editable_wheel``), whose scripts
+#: land in the venv's ``bin/``.
+_INSTALLS_INTO_LIB_MERLIN = bool({'install', 'develop'} & set(sys.argv[1:]))
 
 setup(
     name=PACKAGE,
@@ -53,7 +75,9 @@ setup(
     license='Apache-2.0',
     tests_require=['pytest'],
     entry_points={
-        'console_scripts': [f'{name} = {target}' for name, target in EXECUTABLES.items()]
-        + ['merlin = merlin.cli:main'],
+        'merlin.executables': [f'{name} = {target}' for name, target in EXECUTABLES.items()],
+        'console_scripts': ['merlin = merlin.cli:main'] + (
+            [f'{name} = {target}' for name, target in EXECUTABLES.items()]
+            if _INSTALLS_INTO_LIB_MERLIN else []),
     },
 )

@@ -1,18 +1,24 @@
-"""Real-time factor and memory of whole scenarios, every node in its own process.
+"""Real-time factor, CPU and memory of whole scenarios over DDS, in every process mode.
 
-Targets: >= 5x real time with 1 leader + 4 followers (results still correct),
->= 1x with 1 leader + 20 followers, <= 100 MB peak RSS per node process.
+Targets (issue "exact lockstep"): >= 8x real time with 1 leader + 4 followers
+and >= 3x with 1 leader + 20 followers (no recording), median of 3 runs, each
+run exact; <= 100 MB peak RSS per node process.
 
-    .venv/bin/python bench/bench_scenario.py            # both runs
+    .venv/bin/python bench/bench_scenario.py            # everything (about 6 min)
     .venv/bin/python bench/bench_scenario.py --only 4
+    .venv/bin/python bench/bench_scenario.py --only 20 --runs 1
 
-"Correct" means the DDS run agrees with the offline simulator within the
-tolerance of test_ros_formation.py (mean rho 1 mm, mean alpha 0.05 deg).  The
-1 + 4 run is the main job exactly as users start it (with MCAP recording);
-the 1 + 20 run is a generated scenario (a two-level tree on a straight leader
-path), run without and with recording, every node in its own process, and
-once more with the 20 delay buffers (links, not robots) five to a process
-(``merlin scenario --group-buffers 5``).  The free-running runs drop the
+"Exact" means what test_ros_lockstep.py asserts: every summary figure
+(mean and std of rho and alpha per follower) equals the offline simulator to
+1e-9 m and rad, with the same sample counts.  The 1 + 4 run is the main job
+as users start it (with MCAP recording); the 1 + 20 run is a generated
+scenario (a two-level tree on a straight leader path) without recording, in
+each process mode: one process per node (the default, as on robots), delay
+buffers five to a process (``--group-buffers 5``), and ``--compose`` (sim,
+leader and monitor in one process, the followers and buffers in one or two
+more).  For each mode it prints the median real-time factor, CPU seconds per
+kind of process, peak RSS, and where the time goes: deliveries per step
+(from the node graph) and CPU per delivery.  The free-running runs drop the
 lockstep and let /clock run at a fixed rate, to show where that stops being
 correct.
 """
@@ -20,6 +26,7 @@ import argparse
 import json
 import math
 import os
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -84,52 +91,99 @@ def run(scenario, out, *extra):
     return json.loads(p.stdout)
 
 
-def report(label, got, scenario):
+def deviation(got, want):
+    """Largest difference of any summary figure [m or rad]; ``inf`` if sample counts differ."""
+    worst = 0.0
+    for f, w in want.items():
+        g = got['followers'][f]
+        if g['samples'] != w['samples']:
+            return math.inf
+        worst = max([worst] + [abs(g[k] - w[k]) for k in ('rho_mean', 'rho_std', 'alpha_mean',
+                                                            'alpha_std')])
+    return worst
+
+
+def deliveries_per_step(scn, record):
+    """Messages delivered per step by the node graph (callbacks that run every step)."""
+    specs = S.node_specs(scn, extra_subscribers=1 if record else 0)
+    sim = dict(specs[0].parameters)
+    n = sum(sim['expect_subscribers'])                 # odometry to every subscriber
+    buffered = sum(1 for lk in scn.links if lk.delay is not None)
+    n += 2 * buffered                                  # ~1 data message + 1 ack per buffer
+    n += len(scn.robots)                               # answers to the sim
+    n += len(scn.links)                                # formation reports to the monitor
+    n += 2 + (2 if record else 1)                      # /clock: leader, monitor, recorder
+    if record:
+        n += len(scn.robots) + len(scn.links) + buffered   # cmd_vel, formation, buffer data
+    return n + 0.4                                     # observer progress every 5 steps
+
+
+def report(label, runs, scenario, record):
     scn = S.load(scenario)
     want = simulate(scn).summary(scn)['followers']
-    d_rho = max(abs(got['followers'][f]['rho_mean'] - w['rho_mean']) for f, w in want.items())
-    d_alpha = max(abs(got['followers'][f]['alpha_mean'] - w['alpha_mean'])
-                  for f, w in want.items())
-    ok = d_rho < 0.001 and d_alpha < math.radians(0.05)
+    devs = [deviation(g, want) for g in runs]
+    rtfs = sorted(g['real_time_factor'] for g in runs)
+    got = sorted(runs, key=lambda g: g['real_time_factor'])[len(runs) // 2]   # the median run
+    exact = all(d <= 1e-9 for d in devs)
     rss = got['peak_rss_mb']
     worst = max(rss, key=rss.get)
-    print(f'{label}: real-time factor {got["real_time_factor"]:.1f}x '
-          f'({scn.duration:g} s sim in {got["wall_time"]:.1f} s wall, {len(rss)} processes); '
-          f'vs offline: max |d rho_mean| {d_rho:.1e} m, max |d alpha_mean| '
-          f'{math.degrees(d_alpha):.1e} deg -> {"correct" if ok else "NOT within tolerance"}; '
-          f'peak RSS per process: max {rss[worst]:.1f} MB ({worst}), '
-          f'median {sorted(rss.values())[len(rss) // 2]:.1f} MB')
+    cpu_total = sum(got['cpu_seconds'].values())
+    steps = int(round(scn.duration / scn.ts)) + 1
+    per_step = deliveries_per_step(scn, record)
+    print(f'{label}: real-time factor median {statistics.median(rtfs):.1f}x (runs: '
+          + ', '.join(f'{r:.1f}x' for r in rtfs) + f'; {scn.duration:g} s sim in '
+          f'{got["wall_time"]:.1f} s wall, {len(rss)} processes); vs offline: max deviation '
+          f'{max(devs):.1e} -> {"exact" if exact else "NOT EXACT"}; peak RSS max '
+          f'{rss[worst]:.1f} MB ({worst}), median {sorted(rss.values())[len(rss) // 2]:.1f} MB')
     cpu = {}
-    for label, sec in got['cpu_seconds'].items():
-        kind = label.rsplit('_', 1)[-1] if '_' in label else label
-        kind = 'delay_buffer' if 'delay_buffer' in label else kind
+    for name, sec in got['cpu_seconds'].items():
+        kind = 'delay_buffer' if 'delay_buffer' in name else name.rsplit('_', 1)[-1]
+        kind = 'compose' if kind.startswith('compose') and kind != 'compose0' else kind
         cpu.setdefault(kind, []).append(sec)
     print('    CPU seconds per process: ' + ', '.join(
         f'{k} {sum(v) / len(v):.1f}' + (f' (x{len(v)})' if len(v) > 1 else '')
-        for k, v in sorted(cpu.items())))
+        for k, v in sorted(cpu.items()))
+          + f'; total {cpu_total:.1f} s = {1e3 * cpu_total / steps:.1f} ms per step; '
+          f'~{per_step:.0f} deliveries per step -> {1e6 * cpu_total / steps / per_step:.0f} '
+          'us CPU per delivery (publish, transport and callback)')
+    return exact, statistics.median(rtfs)
 
 
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument('--only', choices=['4', '20', 'free'])
+    ap.add_argument('--runs', type=int, default=3, help='runs per mode (the median is reported)')
     a = ap.parse_args()
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     tmp = Path(tempfile.mkdtemp(prefix='merlin-bench-'))
     print(f'{os.cpu_count()} CPUs; 1-minute load average {os.getloadavg()[0]:.2f} at the start')
+
+    def runs(label, scenario, record, *extra):
+        tag = f'r{len(list(tmp.iterdir()))}'
+        got = [run(scenario, tmp / f'{tag}-{i}', *extra, *(() if record else ('--no-record',)))
+               for i in range(a.runs)]
+        return report(label, got, scenario, record)
+
     if a.only in (None, '4'):
-        report('1 leader + 4 followers (v_formation, recording)',
-               run('v_formation', tmp / 'v4'), 'v_formation')
+        runs('1 leader + 4 followers (v_formation, one process per node, recording)',
+             'v_formation', True)
+        runs('1 leader + 4 followers (v_formation, --compose, recording)', 'v_formation',
+             True, '--compose')
     if a.only in (None, 'free'):
         for rate in (2.0, 5.0, 10.0):
-            report(f'1 leader + 4 followers, free-running clock at {rate:g}x',
-                   run('v_formation', tmp / f'free{rate:g}', '--free-run', '--rate', str(rate)),
-                   'v_formation')
+            scn = S.load('v_formation')
+            got = run('v_formation', tmp / f'free{rate:g}', '--free-run', '--rate', str(rate),
+                      '--no-record')
+            dev = deviation(got, simulate(scn).summary(scn)['followers'])
+            print(f'1 leader + 4 followers, free-running clock at {rate:g}x: real-time factor '
+                  f'{got["real_time_factor"]:.1f}x; vs offline: max deviation {dev:.1e} m/rad')
     if a.only in (None, '20'):
         y = tree_20(tmp / 'tree20.yaml')
-        report('1 leader + 20 followers (no recording)', run(y, tmp / 't20n', '--no-record'), y)
-        report('1 leader + 20 followers (recording)', run(y, tmp / 't20r'), y)
-        report('1 leader + 20 followers (recording, delay buffers 5 to a process)',
-               run(y, tmp / 't20g', '--group-buffers', '5'), y)
+        runs('1 leader + 20 followers (one process per node, no recording)', y, False)
+        runs('1 leader + 20 followers (--group-buffers 5, no recording)', y, False,
+             '--group-buffers', '5')
+        runs('1 leader + 20 followers (--compose, no recording)', y, False, '--compose')
+        runs('1 leader + 20 followers (--compose 2, no recording)', y, False, '--compose', '2')
     print(f'1-minute load average {os.getloadavg()[0]:.2f} at the end')
 
 

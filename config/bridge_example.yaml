@@ -13,8 +13,10 @@
     serial_device: /dev/ttyUSB0 # transport: serial only (device path or pyserial URL)
     baud: 115200
     robot_id: 1
-    key_file: ''                # e.g. /etc/merlin/robot1.key (hex, chmod 600); '' = no authentication
+    key_file: ''                # e.g. /etc/merlin/robot1.key (hex, yours, mode 0600); '' = no authentication
     replay_window: 64
+    max_clock_offset: 1.0       # [s] refuse frames stamped further from our clock (chrony/NTP)
+    rx_buffer: 1048576          # [B] UDP receive buffer asked for (capped by net.core.rmem_max)
     link_timeout: 0.5           # [s]
     wheelbase: 0.25             # [m] l of Eq. (2.20)
     v_max: 2.0                  # [m/s] Eq. (3.5)

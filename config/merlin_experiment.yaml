@@ -7,6 +7,14 @@
 # On real robots: one follower per robot,
 #   ros2 run merlin follower --ros-args --params-file merlin_experiment.yaml -r __ns:=/merlin2
 
+# Overriding a value: put -p AFTER --params-file (the later one wins), e.g.
+#   merlin follower --ros-args --params-file THIS_FILE -r __ns:=/merlin2 -p k_rho:=0.5
+# A -p given BEFORE the file is overridden by the file.  (rcl applies the
+# params-file keys and -p, which is key "/**", in the order they first appear;
+# that is why the shared values below sit under "/**/*", not under "/**".)
+# Keys a node does not declare are refused by `merlin scenario` and logged
+# as a warning by the node itself.
+
 merlin_scenario:
   ros__parameters:
     description: "MERLIN experiment (Figs. 3.17/3.18): rho = 1.5 m, alpha = +-pi/6, k = 1.2, d = -0.135, 0.5 m/s, 5 deg"
@@ -16,7 +24,7 @@ merlin_scenario:
     links: ["merlin1>merlin2", "merlin1>merlin3"]
     delay_buffers: true
 
-/**:
+/**/*:                      # every node (not "/**": see the header)
   ros__parameters:
     wheelbase: 0.5          # [m] l (not given in the dissertation; set yours)
     v_max: 1.0              # [m/s] Eq. (3.5)

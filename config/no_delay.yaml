@@ -3,6 +3,14 @@
 #
 # Runs with: merlin scenario no_delay   (or ros2 launch merlin scenario.launch.py scenario:=no_delay)
 
+# Overriding a value: put -p AFTER --params-file (the later one wins), e.g.
+#   merlin follower --ros-args --params-file THIS_FILE -r __ns:=/merlin2 -p k_rho:=0.5
+# A -p given BEFORE the file is overridden by the file.  (rcl applies the
+# params-file keys and -p, which is key "/**", in the order they first appear;
+# that is why the shared values below sit under "/**/*", not under "/**".)
+# Keys a node does not declare are refused by `merlin scenario` and logged
+# as a warning by the node itself.
+
 merlin_scenario:
   ros__parameters:
     description: "V-formation cascade without delay, law (3.4), k_rho = 3, k_alpha = 4 (Fig. 3.12)"
@@ -12,7 +20,7 @@ merlin_scenario:
     links: ["merlin1>merlin2", "merlin1>merlin3", "merlin3>merlin4", "merlin3>merlin5"]
     delay_buffers: false    # one delay_buffer node per link
 
-/**:
+/**/*:                      # every node (not "/**": see the header)
   ros__parameters:
     wheelbase: 0.5          # [m] l (not given in the dissertation; set yours)
     v_max: 2.0              # [m/s] Eq. (3.5)

@@ -2,8 +2,11 @@
 
 On a ROS install users type ``ros2 run merlin <name> --ros-args ...``.  PyPI
 has no ros2cli, so in a venv ``merlin <name> --ros-args ...`` runs the very
-same ``main(args)``: the list of programs is the package's console-script
-entry points, declared once in ``setup.py``.
+same ``main(args)``: the list of programs is the package's private
+entry-point group :data:`GROUP`, declared once in ``setup.py``.  (Console
+scripts with bare names exist only under ``lib/merlin`` of a ROS install,
+never in a venv's ``bin/``, where ``echo`` or ``test`` would shadow system
+commands.)
 """
 import os
 import signal
@@ -11,6 +14,8 @@ import sys
 from importlib import metadata
 
 DIST = 'merlin'
+#: Entry-point group that lists every merlin executable (see ``setup.py``).
+GROUP = 'merlin.executables'
 
 #: Set by ``merlin scenario`` / ``merlin hil`` for the node processes they start.
 PARENT_ENV = 'MERLIN_PARENT_PID'
@@ -22,8 +27,7 @@ def executables():
         dist = metadata.distribution(DIST)
     except metadata.PackageNotFoundError:
         return {}
-    return {ep.name: ep for ep in dist.entry_points
-            if ep.group == 'console_scripts' and ep.name != 'merlin'}
+    return {ep.name: ep for ep in dist.entry_points if ep.group == GROUP}
 
 
 def _usage(progs):

@@ -7,6 +7,10 @@ or ``/merlin2/odom``.  On a ROS install, ``ros2 topic echo`` does the same.
     merlin echo /merlin2/odom --once --no-arr   # one message, arrays elided
     merlin echo /merlin2/formation --field status[0].values --count 3
 
+``--field`` is looked up in the whole message, then ``--no-arr`` elides the
+arrays inside what it selected; a ``byte`` field such as a diagnostic
+``level`` prints as a number.
+
 The message type is discovered from the graph (or given with ``--type
 pkg/msg/Name``); the subscription is reliable with depth 10, which matches
 every merlin publisher.
@@ -24,10 +28,15 @@ _FIELD = re.compile(r'([A-Za-z_]\w*)((?:\[\d+\])*)')
 
 
 def to_plain(msg, no_arr=False):
-    """A ROS message as nested dicts/lists/scalars, in field order (``ros2 topic echo`` style)."""
+    """A ROS message as nested dicts/lists/scalars, in field order (``ros2 topic echo`` style).
+
+    A single ``byte`` field (``DiagnosticStatus.level``) is a number, not a
+    one-element list: rclpy hands it over as ``bytes`` of length 1.
+    """
     if hasattr(msg, 'get_fields_and_field_types'):
-        return {name: to_plain(getattr(msg, name), no_arr)
-                for name in msg.get_fields_and_field_types()}
+        return {name: (_byte(getattr(msg, name)) if kind in _SCALAR_BYTE
+                       else to_plain(getattr(msg, name), no_arr))
+                for name, kind in msg.get_fields_and_field_types().items()}
     if isinstance(msg, (bytes, bytearray)):
         msg = list(msg)
     if isinstance(msg, (list, tuple, array.array)) or type(msg).__name__ == 'ndarray':
@@ -37,6 +46,37 @@ def to_plain(msg, no_arr=False):
     if hasattr(msg, 'item'):                            # numpy scalar
         return msg.item()
     return msg
+
+
+_SCALAR_BYTE = ('octet', 'byte')
+
+
+def _byte(value):
+    """A scalar ``byte`` field as an int (rclpy: ``bytes`` of length 1)."""
+    if isinstance(value, (bytes, bytearray)) and len(value) == 1:
+        return value[0]
+    return value
+
+
+def elide(plain):
+    """``plain`` with every array replaced by ``<sequence type: N elements>`` (``--no-arr``)."""
+    if isinstance(plain, dict):
+        return {k: elide(v) for k, v in plain.items()}
+    if isinstance(plain, list):
+        return f'<sequence type: {len(plain)} elements>'
+    return plain
+
+
+def view(msg, field=None, no_arr=False):
+    """What ``merlin echo`` prints for ``msg``: the ``field`` (selected from the whole
+    message, so ``--field status[0].values --no-arr`` works) with the arrays *inside* it
+    elided by ``no_arr``; a selected array itself is kept, its elements elided."""
+    if not field:
+        return to_plain(msg, no_arr)
+    part = select(to_plain(msg), field)
+    if no_arr:
+        part = [elide(x) for x in part] if isinstance(part, list) else elide(part)
+    return part
 
 
 def select(plain, path):
@@ -82,7 +122,8 @@ def build_parser():
     p.add_argument('--once', action='store_true', help='print one message and exit')
     p.add_argument('--count', type=int, default=0, help='exit after this many messages')
     p.add_argument('--field', help='print only this field, e.g. status[0].values')
-    p.add_argument('--no-arr', action='store_true', help='elide arrays')
+    p.add_argument('--no-arr', action='store_true',
+                   help='elide arrays (with --field: the arrays inside the selected field)')
     p.add_argument('--timeout', type=float, default=0.0,
                    help='give up after this many seconds without a message (0: never) [s]')
     return p
@@ -121,8 +162,7 @@ def main(args=None):
         seen = [0, time.monotonic()]
 
         def on_msg(msg):
-            plain = to_plain(msg, ns.no_arr)
-            sys.stdout.write(format_message(select(plain, ns.field) if ns.field else plain))
+            sys.stdout.write(format_message(view(msg, ns.field, ns.no_arr)))
             sys.stdout.flush()
             seen[0] += 1
             seen[1] = time.monotonic()

@@ -4,9 +4,16 @@ Nodes stay thin adapters: they declare parameters through :func:`declare`,
 convert messages with the functions here and call the pure libraries.
 """
 import math
+import os
+import re
+import signal
+import socket
 import sys
+import threading
 
 import rclpy
+import rclpy.exceptions
+import rclpy.signals
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange,
                                 ParameterDescriptor, SetParametersResult)
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
@@ -18,28 +25,81 @@ class StartupError(Exception):
     """A node refuses to start; the message says which value and which bound."""
 
 
-def run(node_factory, args=None):
+class NodeExit(Exception):
+    """A running node must stop with exit code ``code``; the message says why (one line)."""
+
+    def __init__(self, message, code=3):
+        super().__init__(message)
+        self.code = code
+
+
+def node_options(argv):
+    """Node keyword arguments for a node of ``merlin compose``: its own ``--ros-args`` only."""
+    argv = list(argv)
+    ros = argv[argv.index('--ros-args'):] if '--ros-args' in argv else []
+    _node_args.append(ros)          # for warn_undeclared: the shared sections of its files
+    return {'cli_args': ros, 'use_global_arguments': False}
+
+
+def run(node_factory, args=None, executor='single'):
     """Run one node (or several) the demo_nodes_py way; return a process exit code.
 
     ``node_factory()`` returns a node or a list of nodes that share the
     process and one SingleThreadedExecutor.  A :class:`StartupError` raised
     while they are built (bad parameters, gains outside the stability
     region, ...) is logged as one clear line and gives exit code 2, never a
-    traceback.
+    traceback; so are rclpy's parameter exceptions (a ``-p`` value outside
+    the declared range or of the wrong type) and a params file that is
+    missing or that rcl cannot parse.
+
+    SIGINT and SIGTERM end the spin, not the ROS context: the nodes'
+    ``close()`` (which logs their counts) runs while the context and
+    ``/rosout`` still work, then the nodes are destroyed and rclpy shut down.
     """
-    rclpy.init(args=args)
+    global _init_args
+    argv = sys.argv if args is None else args
+    _init_args = list(argv)
+    bad_file = params_file_error(argv)
+    if bad_file:
+        sys.stderr.write(f'[merlin] refused to start: {bad_file}\n')
+        return 2
+    try:
+        # no rclpy signal handlers: they shut the context down at once (see _StopOnSignal)
+        rclpy.init(args=args, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
+    except _rclpy_error() as exc:
+        sys.stderr.write(f'[merlin] refused to start: {rcl_error_line(exc)}\n')
+        return 2
     nodes = []
     code = 0
-    try:
-        made = node_factory()
-        nodes = list(made) if isinstance(made, (list, tuple)) else [made]
+    events = executor == 'events'
+    if events:
+        from rclpy.experimental import EventsExecutor
+        executor = EventsExecutor()
+    else:
         executor = SingleThreadedExecutor()
+    # before the nodes: no signal is missed
+    stop = _StopOnSignal(None if events else executor).__enter__()
+    try:
+        try:
+            made = node_factory()
+        except rclpy.exceptions.ParameterException as exc:
+            raise StartupError(parameter_error_line(exc)) from None
+        nodes = list(made) if isinstance(made, (list, tuple)) else [made]
         for node in nodes:
+            warn_undeclared(node)               # misspelled keys are not silently ignored
             executor.add_node(node)
-        executor.spin()
+        if events:
+            # the C++ executor deadlocks when a thread completes its future: poll a flag
+            while not stop.future.done():
+                executor.spin_once(timeout_sec=0.2)
+        else:
+            executor.spin_until_future_complete(stop.future)
     except StartupError as exc:
         sys.stderr.write(f'[merlin] refused to start: {exc}\n')
         code = 2
+    except NodeExit as exc:
+        sys.stderr.write(f'[merlin] stopped: {exc}\n')
+        code = exc.code
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
@@ -49,7 +109,157 @@ def run(node_factory, args=None):
                 closer()
             node.destroy_node()
         rclpy.try_shutdown()
+        stop.__exit__(None, None, None)
     return code
+
+
+def params_file_error(argv):
+    """One line naming the first ``--params-file`` of ``argv``'s ROS arguments that
+    cannot be read, or ``None`` (rcl's own error is a raw traceback)."""
+    ros = False
+    items = list(argv or [])
+    for i, a in enumerate(items):
+        if a == '--ros-args':
+            ros = True
+        elif a == '--':
+            ros = False
+        elif ros and a == '--params-file':
+            path = items[i + 1] if i + 1 < len(items) else None
+            if path is None:
+                return '--params-file needs a file name'
+            if not os.path.isfile(path):
+                return f"params file '{path}' does not exist"
+            if not os.access(path, os.R_OK):
+                return f"params file '{path}' is not readable"
+            problem = _yaml_problem(path)
+            if problem:
+                return f"params file '{path}' {problem}"
+    return None
+
+
+def _yaml_problem(path):
+    """Why rcl's parser would refuse the params file ``path`` (syntax, top level), or ``None``."""
+    import yaml
+    try:
+        with open(path, encoding='utf-8') as f:
+            data = yaml.safe_load(f)
+    except (OSError, UnicodeDecodeError) as exc:
+        return f'cannot be read: {exc}'
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, 'problem_mark', None)
+        where = f' at line {mark.line + 1}' if mark is not None else ''
+        return f'is not valid YAML{where}: {getattr(exc, "problem", None) or exc}'
+    if not isinstance(data, dict):
+        return ("is not a ROS params file: its top level must map node names to "
+                "'ros__parameters'")
+    return None
+
+
+def _rclpy_error():
+    from rclpy.impl.implementation_singleton import rclpy_implementation
+    return rclpy_implementation.RCLError
+
+
+def rcl_error_line(exc):
+    """rcl's error text on one line, without its C source locations."""
+    text = ' '.join(str(exc).split())
+    return re.sub(r',? at /\S+:\d+', '', text)
+
+
+_RANGE = re.compile(r'Parameter (\S+) out of range Min: (\S+), Max: (\S+), value: (\S+)')
+_TYPE = re.compile(r"Trying to set parameter '([^']*)' to '(.*)' of type '(\w+)', "
+                   r"expecting type '(?:Type\.)?(\w+)'")
+
+
+def parameter_error_line(exc):
+    """rclpy's parameter exception ``exc`` as one line naming the parameter and the bound."""
+    text = ' '.join(str(exc).split())
+    m = _RANGE.search(text)
+    if m:
+        name, low, high, value = m.groups()
+        value = value.rstrip(':')
+        return f'parameter {name} = {value} is outside its range [{low}, {high}]'
+    m = _TYPE.search(text)
+    if m:
+        name, value, got, want = m.groups()
+        hint = f' (write {value}.0)' if (got, want) == ('INTEGER', 'DOUBLE') else ''
+        return f'parameter {name} = {value} is {got.lower()}, expected {want.lower()}{hint}'
+    return text
+
+
+class _StopOnSignal:
+    """SIGINT / SIGTERM complete :attr:`future` (ending the spin) instead of the context.
+
+    Python runs signal handlers only between bytecodes, and the executor
+    waits inside rcl.  So the signal's wake-up byte (``signal.set_wakeup_fd``)
+    is read by a helper thread, which completes the future and wakes the
+    ``executor``.  With ``executor=None`` (the EventsExecutor, which spins in
+    short slices) only the handler completes the future, on the main thread.
+    A second signal raises ``KeyboardInterrupt`` (a stuck shutdown can still
+    be broken).
+    """
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self, executor):
+        from rclpy.task import Future
+        self.executor = executor
+        self.future = Future()
+        self._old = {}
+        self._old_fd = -1
+        self._sock = None
+        self._signals = 0
+        self._lock = threading.Lock()
+
+    def _finish(self, signum):
+        with self._lock:
+            if not self.future.done():
+                self.future.set_result(signum)
+        if self.executor is not None:
+            self.executor.wake()
+
+    def _handler(self, signum, frame):
+        self._signals += 1
+        if self._signals > 1:
+            raise KeyboardInterrupt
+        self._finish(signum)
+
+    def _waker(self, sock):
+        while True:
+            try:
+                data = sock.recv(64)
+            except OSError:
+                return
+            if not data:
+                return
+            self._finish(data[0])
+
+    def __enter__(self):
+        if threading.current_thread() is not threading.main_thread():
+            return self                        # signals only reach the main thread
+        for s in self.SIGNALS:
+            self._old[s] = signal.signal(s, self._handler)
+        if self.executor is not None:
+            r, w = socket.socketpair()
+            w.setblocking(False)
+            self._sock = (r, w)
+            self._old_fd = signal.set_wakeup_fd(w.fileno())
+            threading.Thread(target=self._waker, args=(r,), daemon=True,
+                             name='merlin-signal-waker').start()
+        return self
+
+    def __exit__(self, *exc):
+        for s, h in self._old.items():
+            signal.signal(s, h)
+        self._old = {}
+        if self._sock is not None:
+            signal.set_wakeup_fd(self._old_fd)
+            r, w = self._sock
+            self._sock = None
+            w.close()
+            r.shutdown(socket.SHUT_RDWR)
+            r.close()
+        return False
 
 
 _TYPE_OF = {float: 'double', int: 'integer', bool: 'bool', str: 'string'}
@@ -218,5 +428,151 @@ def diag_values(status):
     return out
 
 
+def lockstep_qos(depth=50):
+    """QoS of a lockstep source's data and acks: reliable, transient local (late joiners
+    get what they missed; docs/lockstep.md)."""
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    return QoSProfile(depth=depth, reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
 def now_sec(node):
     return node.get_clock().now().nanoseconds * 1e-9
+
+
+#: The arguments :func:`run` handed ``rclpy.init`` (``None``: ``sys.argv``).
+_init_args = None
+#: The ROS arguments :func:`node_options` gave nodes of ``merlin compose``.
+_node_args = []
+
+
+def _ros_args(argv):
+    """``(params files, -p names)`` of the ROS arguments in ``argv`` (rcl's syntax)."""
+    files, names, ros = [], [], False
+    items = list(argv or [])
+    for i, a in enumerate(items):
+        if a == '--ros-args':
+            ros = True
+        elif a == '--':
+            ros = False
+        elif ros and i + 1 < len(items):
+            if a == '--params-file':
+                files.append(items[i + 1])
+            elif a in ('-p', '--param'):
+                names.append(items[i + 1].split(':=', 1)[0])
+            elif a.startswith('--param='):
+                names.append(a[len('--param='):].split(':=', 1)[0])
+    return files, names
+
+
+def shared_section(key):
+    """A params-file key that names no node (its last token is a wildcard: ``/**``, ``/**/*``).
+
+    Such a section is meant for several nodes, so a node ignores the keys it
+    does not use without a warning.
+    """
+    return '*' in str(key).rstrip('/').rsplit('/', 1)[-1]
+
+
+def shared_param_names(argv):
+    """Names set in a shared section (:func:`shared_section`) of any params file of ``argv``."""
+    import yaml
+    out = set()
+    for path in _ros_args(argv)[0]:
+        try:
+            with open(path, encoding='utf-8') as f:
+                doc = yaml.safe_load(f)
+        except (OSError, UnicodeDecodeError, yaml.YAMLError):
+            continue
+        for key, body in (doc.items() if isinstance(doc, dict) else ()):
+            if shared_section(key) and isinstance(body, dict):
+                out.update(_flat_names(body.get('ros__parameters') or {}))
+    return out
+
+
+def _flat_names(d, prefix=''):
+    names = []
+    for k, v in d.items():
+        if isinstance(v, dict):
+            names += _flat_names(v, f'{prefix}{k}.')
+        else:
+            names.append(f'{prefix}{k}')
+    return names
+
+
+def undeclared_overrides(node, argv):
+    """Overrides rclpy handed ``node`` (``-p`` and params files) that it did not declare.
+
+    Keys of shared sections (``/**``, ``/**/*``) are exempt: they are meant
+    for several nodes.  ``argv`` are the node's ROS arguments (to tell the
+    shared sections apart).
+    """
+    exempt = shared_param_names(argv)
+    return sorted(n for n in node._parameter_overrides
+                  if not node.has_parameter(n) and n not in exempt)
+
+
+def warn_undeclared(node, argv=None):
+    """Warn once at start about node-specific overrides ``node`` does not declare.
+
+    :func:`run` calls this for every node it starts, after the node
+    declared its parameters.  ``argv`` (default: the arguments :func:`run`
+    passed to ``rclpy.init`` and those of every ``merlin compose`` node)
+    only tells the shared sections apart.  Each unknown name gets a "did you
+    mean" hint from the declared ones (difflib).  Returns the names.
+    """
+    import difflib
+    if argv is None:
+        argv = list(sys.argv if _init_args is None else _init_args)
+        for extra in _node_args:
+            argv += ['--'] + list(extra)
+    bad = undeclared_overrides(node, argv)
+    if bad:
+        declared = list(node._parameters)
+        hints = []
+        for n in bad:
+            close = difflib.get_close_matches(n, declared, n=1)
+            hints.append(f"{n} (did you mean '{close[0]}'?)" if close else n)
+        node.get_logger().warning(
+            f'{node.get_fully_qualified_name()} ignores parameters it does not declare: '
+            + ', '.join(hints))
+    return bad
+
+
+def clock_publishers(node):
+    """Nodes publishing ``/clock`` (fully qualified names), other than ``node`` itself."""
+    me = node.get_fully_qualified_name()
+    names = {(i.node_namespace.rstrip('/') + '/' + i.node_name)
+             for i in node.get_publishers_info_by_topic('/clock')}
+    return sorted(n for n in names if n != me)
+
+
+class SimTimeCheck:
+    """Warn once when a ``/clock`` publisher exists but ``use_sim_time`` is false.
+
+    For nodes that need sim time (they compare a simulation's stamps with
+    their node clock: on wall time a delay buffer releases at once, the
+    leader's teleop timeout and the monitor's table period are wrong).
+    Polls the graph every ``period`` s (wall) until it warned; costs
+    nothing per message.
+    """
+
+    def __init__(self, node, period=1.0):
+        self.node = node
+        self.timer = None
+        self.warned = None
+        if node.get_parameter('use_sim_time').value:
+            return
+        from rclpy.clock import Clock, ClockType
+        self.timer = node.create_timer(period, self.check,
+                                       clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def check(self):
+        pubs = clock_publishers(self.node)
+        if pubs:
+            self.timer.cancel()
+            self.warned = pubs
+            self.node.get_logger().warning(
+                f'{", ".join(pubs)} publishes /clock but use_sim_time is false: this node '
+                'would compare sim stamps with wall time; start it with -p use_sim_time:=true')
+        return pubs

@@ -1,9 +1,12 @@
-"""MERLIN protocol v1 bridge: codec, transports, robot emulator (``docs/protocol.md``).
+"""MERLIN protocol v2 bridge: codec, transports, robot emulator (``docs/protocol.md``).
 
 Layers, each importable on its own:
 
 * :mod:`.protocol` -- the codec (no sockets): frames, CRC-16/CCITT-FALSE,
-  HMAC tags, the serial stream framer and the replay window.
+  HMAC tags with per-direction keys, the serial stream framer, the replay
+  window and the receiver's checks.
+* :mod:`.link` -- the receive path a node runs for every frame (peer
+  check, receiver, link state), on any clock (no sockets, no ROS).
 * :mod:`.transport` -- UDP, serial (pyserial) and pty byte transports (no
   mathematics).
 * :mod:`.station`, :mod:`.emulator`, :mod:`.params` -- the pure logic of
@@ -15,7 +18,8 @@ Layers, each importable on its own:
 * :mod:`.hil` -- ``merlin hil`` (``ros2 run merlin hil``): a scenario with robots
   behind bridge + emulator, compared with the offline simulator.
 
-The MERLIN lab's own byte formats are not public: protocol v1 is this
-suite's own, documented and versioned, and kept in one module so that a lab
-can adapt it to its firmware.
+The MERLIN lab's own byte formats are not public: protocol v2 (v1 with a
+direction bit and timestamp bounds, ``docs/security.md``) is this suite's
+own, documented and versioned, and kept in one module so that a lab can
+adapt it to its firmware.
 """

@@ -1,4 +1,4 @@
-"""``bridge``: one MERLIN robot <-> ROS 2, over protocol v1 (UDP or serial).
+"""``bridge``: one MERLIN robot <-> ROS 2, over protocol v2 (UDP or serial).
 
 One per robot, on the robot's embedded PC or on the control station.
 
@@ -15,8 +15,11 @@ One per robot, on the robot's embedded PC or on the control station.
 * ``/diagnostics`` (diagnostic_msgs/DiagnosticArray): link state, last
   frame age, and a counter for every kind of refused frame.
 
-Frames are accepted only from the configured peer and robot id, with a
-valid tag when a key is set, and not replayed.  See ``docs/bridge.md``.
+Frames are accepted only from the configured peer and robot id, sent by
+the robot (direction bit), of a type a robot sends, with a valid tag when
+a key is set, stamped within ``max_clock_offset`` of the clock and not
+before the bridge started, and not replayed.  See ``docs/bridge.md`` and
+``docs/security.md``.
 The logic lives in :mod:`merlin_bridge.station` and the codec in
 :mod:`merlin_bridge.protocol`; this module only wires them to ROS.
 """
@@ -28,8 +31,7 @@ from std_msgs.msg import Bool
 from merlin.ros_util import now_sec, run, stamp_to_sec, state_to_odom
 from merlin_bridge import params
 from merlin_bridge.protocol import (CommandFrame, EstopFrame, HeartbeatFrame, LinkMonitor,
-                                    ProtocolError, Reason, StateFlags, StateFrame, from_us,
-                                    to_us)
+                                    ProtocolError, StateFlags, StateFrame, from_us, to_us)
 from merlin_bridge.ros_link import Endpoint
 from merlin_bridge.station import ESTOP, HEARTBEAT, STOP, Station
 from merlin_formation.model import State
@@ -41,10 +43,11 @@ class BridgeNode(Node):
     def __init__(self):
         super().__init__('bridge')
         self.end = Endpoint(self, params.BRIDGE, params.BRIDGE_CHOICES, params.BRIDGE_RUNTIME,
-                            params.check_bridge, self._apply)
+                            params.check_bridge, self._apply, from_robot=True,
+                            types=(StateFrame, HeartbeatFrame, EstopFrame))
         p = self.params = self.end.params
         self.rx, self.tx, self.transport = self.end.rx, self.end.tx, self.end.transport
-        self.link = LinkMonitor(p['link_timeout'])
+        self.link = self.end.link           # updated by accepted frames only
         self.station = Station(params.limits_from(p.values), p['cmd_timeout'],
                                p['max_cmd_age'], 1.0 / p['heartbeat_rate'], p['v_eps'])
         self.counts = {'state_rx': 0, 'heartbeat_rx': 0, 'estop_rx': 0, 'odom_published': 0,
@@ -58,8 +61,8 @@ class BridgeNode(Node):
         self.create_subscription(Bool, 'estop', self._on_estop, 10)
         self.create_timer(1.0 / p['heartbeat_rate'], self._on_tick)
         # frames are handled in the reader thread (lowest STATE -> odom latency):
-        # _on_frame touches only rx, link, robot_flags, its counters and the
-        # odom publisher, which no executor callback writes
+        # _on_frame touches only robot_flags, its counters and the odom
+        # publisher, which no executor callback writes
         self.end.start(self._on_frame, self._publish_diagnostics, in_reader_thread=True)
         self.get_logger().info(self.end.describe())
 
@@ -73,7 +76,8 @@ class BridgeNode(Node):
     # -- robot -> ROS -------------------------------------------------------
 
     def _on_frame(self, frame, now):
-        self.link.seen(now)
+        # the receive path took only STATE, HEARTBEAT and ESTOP sent by the robot,
+        # stamped within max_clock_offset of now: the odom stamp is a possible one
         kind = type(frame)
         if kind is StateFrame:
             self.counts['state_rx'] += 1
@@ -88,10 +92,8 @@ class BridgeNode(Node):
         elif kind is EstopFrame:
             self.counts['estop_rx'] += 1
             self.get_logger().warning(f'robot {frame.robot_id} reports its emergency stop '
-                                      f'{"engaged" if frame.engage else "released"}')
-        else:
-            self.end.refuse(Reason.UNEXPECTED, f'{frame.TYPE.name} frames go to the robot, '
-                                               f'not from it')
+                                      f'{"engaged" if frame.engage else "released"}',
+                                      throttle_duration_sec=1.0)
 
     # -- ROS -> robot -------------------------------------------------------
 

@@ -17,7 +17,7 @@ as a STATE frame.
 """
 from typing import NamedTuple
 
-from merlin_bridge.protocol import LinkMonitor, StateFlags
+from merlin_bridge.protocol import CommandFrame, EstopFrame, HeartbeatFrame, LinkMonitor, StateFlags
 from merlin_formation.model import State, saturate, step, yaw_rate
 
 
@@ -97,6 +97,21 @@ class RobotModel:
             self.counts['estops'] += 1
         self.estop = bool(engage)
         self.v = 0.0
+
+    #: the frame types a robot takes from the station
+    TAKES = (CommandFrame, HeartbeatFrame, EstopFrame)
+
+    def on_frame(self, frame, now):
+        """Apply an accepted frame from the station (type dispatch of the node)."""
+        kind = type(frame)
+        if kind is CommandFrame:
+            self.command(now, frame.v, frame.beta)
+        elif kind is HeartbeatFrame:
+            self.heartbeat(now)
+        elif kind is EstopFrame:
+            self.emergency_stop(now, frame.engage)
+        else:
+            raise TypeError(f'a robot does not take {kind.__name__}')
 
     def sample(self, now):
         """Advance to ``now`` and return the :class:`Sample` a STATE frame carries."""

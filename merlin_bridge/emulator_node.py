@@ -1,4 +1,4 @@
-"""``robot_emulator``: a MERLIN robot in software, speaking protocol v1.
+"""``robot_emulator``: a MERLIN robot in software, speaking protocol v2.
 
 Over UDP, a serial device, or a new pty (``transport: pty``; its path is
 logged and published in the diagnostics as ``device``).  It samples the
@@ -17,8 +17,7 @@ from rclpy.node import Node
 from merlin.ros_util import now_sec, run
 from merlin_bridge import params
 from merlin_bridge.emulator import RobotModel
-from merlin_bridge.protocol import (CommandFrame, EstopFrame, HeartbeatFrame, LinkMonitor,
-                                    Reason, StateFrame, to_us)
+from merlin_bridge.protocol import LinkMonitor, StateFrame, to_us
 from merlin_bridge.ros_link import Endpoint
 
 
@@ -28,7 +27,8 @@ class EmulatorNode(Node):
     def __init__(self):
         super().__init__('robot_emulator')
         self.end = Endpoint(self, params.EMULATOR, params.EMULATOR_CHOICES,
-                            params.EMULATOR_RUNTIME, params.check_emulator, self._apply)
+                            params.EMULATOR_RUNTIME, params.check_emulator, self._apply,
+                            from_robot=False, types=RobotModel.TAKES)
         p = self.params = self.end.params
         self.rx, self.tx, self.transport = self.end.rx, self.end.tx, self.end.transport
         self.model = RobotModel(params.limits_from(p.values), p['link_timeout'], now_sec(self),
@@ -41,6 +41,7 @@ class EmulatorNode(Node):
 
     def _apply(self, values):
         self.model.link.timeout = values['link_timeout']
+        self.end.link.timeout = values['link_timeout']
 
     def _endpoint(self):
         device = getattr(self.transport, 'device', None)
@@ -50,15 +51,7 @@ class EmulatorNode(Node):
         return f'{host}:{port}'
 
     def _on_frame(self, frame, now):
-        kind = type(frame)
-        if kind is CommandFrame:
-            self.model.command(now, frame.v, frame.beta)
-        elif kind is HeartbeatFrame:
-            self.model.heartbeat(now)
-        elif kind is EstopFrame:
-            self.model.emergency_stop(now, frame.engage)
-        else:
-            self.end.refuse(Reason.UNEXPECTED, f'{frame.TYPE.name} frames come from robots')
+        self.model.on_frame(frame, now)     # only the types of RobotModel.TAKES get here
 
     def _on_sample(self):
         now = now_sec(self)

@@ -97,7 +97,10 @@ def plan(scn, robots, transport, rate, summary_file, key_file=''):
     once its emulator's endpoint (``host:port`` or pty path) is known;
     ``expect[robot]`` is how many subscribers its ``odom`` gets.
     """
-    specs = S.node_specs(scn, summary_file=summary_file,
+    # the emulated robot runs at its own real-time pace, outside the step protocol: the
+    # controllers and buffers run free on sim time (docs/lockstep.md), the sim still
+    # waits for the answers of the robots it simulates
+    specs = S.node_specs(scn, summary_file=summary_file, lockstep=False,
                          sim_overrides=(('rate', float(rate)), ('lockstep', True)))
     sim, others = specs[0], specs[1:]
     sim_params = dict(sim.parameters)
@@ -106,7 +109,9 @@ def plan(scn, robots, transport, rate, summary_file, key_file=''):
     sim_params.update(robots=simulated, expect_subscribers=[expect[r] for r in simulated])
     sim = replace(sim, parameters=tuple(sim_params.items()))
     doc = copy.deepcopy(scn.doc)
-    keys = sim_sections(doc) or ['/**/sim']
+    # not '/**': every node reads it, and the sim's lockstep, duration and robots are the
+    # sim's alone
+    keys = [k for k in sim_sections(doc) if k != '/**'] or ['/**/sim']
     for k in keys:
         # node-specific params-file keys beat -p: the sim's own sections say it too
         body = doc.setdefault(k, {}).setdefault('ros__parameters', {})
@@ -124,7 +129,8 @@ def plan(scn, robots, transport, rate, summary_file, key_file=''):
         x0, y0, theta0 = scn.initial[r]
         link = (('transport', 'pty'),) if transport == 'serial' else (
             ('transport', 'udp'), ('bind_address', '127.0.0.1'), ('bind_port', 0),
-            ('peer_address', '127.0.0.1'), ('peer_port', 0))
+            # the bridge's port is the OS's choice: the emulator learns it (opt-in)
+            ('peer_address', '127.0.0.1'), ('peer_port', 0), ('learn_peer', True))
         emulators[r] = S.NodeSpec('robot_emulator', 'robot_emulator', f'/{r}', parameters=(
             link + link_params(r) + (('x0', float(x0)), ('y0', float(y0)),
                                      ('theta0', float(theta0)), ('rate', 1.0 / scn.ts))))

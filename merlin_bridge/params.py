@@ -21,6 +21,10 @@ _LINK = {
     'key_file': ('', 'file with the HMAC-SHA256 key as hex; empty = no authentication',
                  None, None, None),
     'replay_window': (64, 'replay window size in sequence numbers', None, 1, 1024),
+    'max_clock_offset': (1.0, 'refuse frames stamped further than this from the local clock '
+                         '(the clocks must agree to well within it)', 's', 0.001, 3600.0),
+    'rx_buffer': (1 << 20, 'UDP receive buffer asked for (SO_RCVBUF; the kernel caps it at '
+                  'net.core.rmem_max), 0 = the system default', 'B', 0, 1 << 30),
     'link_timeout': (0.5, 'the link is down when no valid frame came for this long', 's',
                      0.01, 60.0),
     'wheelbase': (0.25, 'wheelbase l of Eq. (2.20)', 'm', 0.01, 10.0),
@@ -58,8 +62,9 @@ EMULATOR = {
                   'pseudo-terminal, its path logged and in diagnostics)', None, None, None),
     'bind_port': (5601, 'local UDP port, 0 = any free port', None, 0, 65535),
     'peer_address': ('127.0.0.1', 'station address (udp)', None, None, None),
-    'peer_port': (0, 'station UDP port, 0 = answer the sender of the last accepted frame',
-                  None, 0, 65535),
+    'peer_port': (5600, 'station UDP port; 0 only with learn_peer', None, 0, 65535),
+    'learn_peer': (False, 'accept frames from any port of peer_address (peer_port 0) and '
+                   'answer the sender of the last accepted frame', None, None, None),
     **_LINK,
     'rate': (10.0, 'sampling rate: one STATE frame per period (MOS: 10 Hz)', 'Hz',
              0.1, 1000.0),

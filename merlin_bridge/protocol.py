@@ -1,4 +1,4 @@
-"""MERLIN protocol v1: frame codec, stream framer, authentication, replay window.
+"""MERLIN protocol v2: frame codec, stream framer, authentication, replay window.
 
 This module has no sockets and no ROS: bytes in, frames out (and back).
 The wire format is specified in ``docs/protocol.md``; the tables there and
@@ -11,14 +11,17 @@ A frame is::
 All fields are little-endian.  The CRC is CRC-16/CCITT-FALSE (polynomial
 0x1021, initial value 0xFFFF, no reflection, no final XOR; check value 0x29B1
 for ``b"123456789"``) over every byte before it, tag included.  The optional
-tag is HMAC-SHA256 over header and payload, truncated to 16 bytes.
+tag is HMAC-SHA256 over header and payload, truncated to 16 bytes, with a
+key derived per direction from the shared key.  Version 2 added the
+direction bit ``FROM_ROBOT`` to the header flags (covered by the tag) and
+the per-direction keys; v1 frames are still decoded, without a key only.
 
 Decoding checks, in this order, before trusting any field: total length,
 sync bytes, version, message type, payload length against the type, total
 length against the payload length, CRC; then reserved header bits, the
-authentication tag, and the payload values.  Every failure raises one
-:class:`ProtocolError` whose :attr:`~ProtocolError.reason` says which check
-failed.
+direction, the authentication tag, and the payload values.  Every failure
+raises one :class:`ProtocolError` whose :attr:`~ProtocolError.reason` says
+which check failed.
 
 The design follows websockets' ``frames.py``: an :class:`~enum.IntEnum` of
 message types, one frozen dataclass per frame type, ``parse`` and
@@ -35,7 +38,9 @@ import struct
 from dataclasses import dataclass
 from typing import ClassVar
 
-VERSION = 1
+VERSION = 2
+#: the previous version: decoded without a key only (no downgrade when a key is set)
+VERSION_1 = 1
 SYNC = b'\xa5\x4d'
 _SYNC0, _SYNC1 = SYNC
 #: sync, version, type, header flags, robot id, sequence, timestamp [us], payload length
@@ -70,13 +75,14 @@ class MsgType(enum.IntEnum):
 
 
 class HeaderFlags(enum.IntFlag):
-    """Header flags byte (offset 4).  Reserved bits must be zero in v1."""
+    """Header flags byte (offset 4).  Reserved bits must be zero."""
 
     AUTH = 0x01          # a 16-byte HMAC tag follows the payload
+    FROM_ROBOT = 0x02    # v2: sent by the robot (clear: sent by the station)
 
 
 class StateFlags(enum.IntFlag):
-    """Status flags of a STATE frame.  Reserved bits must be zero in v1."""
+    """Status flags of a STATE frame.  Reserved bits must be zero."""
 
     ESTOP = 0x0001       # emergency stop engaged: the robot holds v = 0
     LINK_LOSS = 0x0002   # no valid frame from the station within the link timeout: stopped
@@ -84,7 +90,7 @@ class StateFlags(enum.IntFlag):
 
 
 class CommandFlags(enum.IntFlag):
-    """Flags of a COMMAND frame.  Reserved bits must be zero in v1."""
+    """Flags of a COMMAND frame.  Reserved bits must be zero."""
 
     WATCHDOG = 0x0001    # a stop sent by the station's watchdog (cmd_vel went silent)
     CLAMPED = 0x0002     # the station clamped this command to the limits (3.5)
@@ -104,10 +110,12 @@ class Reason(str, enum.Enum):
     REPLAYED = 'replayed'
     NON_FINITE = 'non_finite'
     BAD_VALUE = 'bad_value'
+    WRONG_DIRECTION = 'wrong_direction'
     # refused by the receiving endpoint rather than by the codec
     WRONG_ROBOT = 'wrong_robot'
     WRONG_PEER = 'wrong_peer'
     UNEXPECTED = 'unexpected_type'
+    BAD_STAMP = 'bad_stamp'
 
 
 class ProtocolError(ValueError):
@@ -123,32 +131,71 @@ class ProtocolError(ValueError):
 # authentication
 
 
-class AuthKey:
-    """An HMAC-SHA256 key; :meth:`tag` gives the 16-byte truncated tag."""
+#: labels of the per-direction keys, ``HMAC-SHA256(key, label)``
+KEY_LABELS = (b'MERLIN v2 station->robot', b'MERLIN v2 robot->station')
 
-    __slots__ = ('_key',)
+
+class AuthKey:
+    """The shared HMAC-SHA256 key and the two direction keys derived from it.
+
+    ``K_dir = HMAC-SHA256(key, KEY_LABELS[dir])``: one key for the frames
+    the station sends, another for the robot's, so that a tag made in one
+    direction is never valid in the other, and never equal to a v1 tag
+    (made with the shared key itself).  :meth:`tag` picks the direction
+    key from the ``FROM_ROBOT`` bit of the header it is given.
+    """
+
+    __slots__ = ('_keys',)
 
     def __init__(self, key):
         key = bytes(key)
         if len(key) < MIN_KEY_BYTES:
             raise ValueError(f'authentication key has {len(key)} bytes, '
                              f'at least {MIN_KEY_BYTES} are required')
-        self._key = key
+        self._keys = tuple(hmac.digest(key, label, 'sha256') for label in KEY_LABELS)
 
     def tag(self, data):
-        return hmac.digest(self._key, data, 'sha256')[:TAG_SIZE]
+        """16-byte tag of ``data`` (header and payload; header flags at offset 4)."""
+        return hmac.digest(self._keys[data[4] >> 1 & 1], data, 'sha256')[:TAG_SIZE]
 
     def __repr__(self):
         return 'AuthKey(<secret>)'
 
 
-def load_key(path):
+def check_key_file(path):
+    """Error message unless ``path`` belongs to the running user with mode 0600 or stricter.
+
+    ``None`` when the file is private; the message names the path, what is
+    wrong and the command that fixes it.
+    """
+    try:
+        st = os.stat(path)
+    except OSError as exc:
+        return f'key_file {path!r}: cannot read: {exc}'
+    uid = os.geteuid()
+    if st.st_uid != uid:
+        return (f'key_file {path!r} belongs to uid {st.st_uid}, not to the running user '
+                f'(uid {uid}): chown {uid} {path!r}')
+    mode = st.st_mode & 0o777
+    if mode & 0o077:
+        return (f'key_file {path!r} has mode {mode:04o}: group or others may read it; '
+                f'mode 0600 or stricter is required: chmod 600 {path!r}')
+    return None
+
+
+def load_key(path, require_private=True):
     """Read an :class:`AuthKey` from a file holding the key as hex digits.
 
     The file holds at least 32 hex digits (16 bytes; 64 digits = 32 bytes are
-    recommended), surrounding whitespace ignored.  Raises ``ValueError``
-    naming the path and the problem.
+    recommended), surrounding whitespace ignored.  With ``require_private``
+    the file must belong to the running user and have mode 0600 or
+    stricter (:func:`check_key_file`).  Raises ``ValueError`` naming the
+    path and the problem.
     """
+    if require_private:
+        error = check_key_file(path)
+        if error:
+            raise ValueError(error)
     try:
         with open(path, encoding='ascii') as f:
             text = f.read().strip()
@@ -203,13 +250,15 @@ class _Frame:
 
     __slots__ = ()
     TYPE: ClassVar[MsgType]
+    #: who sends this type: ``True`` robot, ``False`` station, ``None`` either
+    FROM: ClassVar = None
     #: float payload fields (must be finite)
     FLOATS: ClassVar[tuple] = ()
     #: allowed bits of the ``flags`` field, ``None`` if the type has none
     FLAGS: ClassVar = None
 
     def check(self):
-        """Raise :class:`ProtocolError` unless the field values are valid for v1.
+        """Raise :class:`ProtocolError` unless the field values are valid.
 
         :meth:`serialize` and :func:`decode` both run the same test,
         :meth:`_check`, on the tuple of field values.
@@ -245,13 +294,30 @@ class _Frame:
                     raise ProtocolError(Reason.BAD_VALUE, f'flags = 0x{flags:04x} sets reserved '
                                                           f'bits 0x{flags & ~allowed:04x}')
 
-    def serialize(self, key=None):
-        """Encode to bytes; ``key`` (:class:`AuthKey`) appends the HMAC tag."""
+    def serialize(self, key=None, from_robot=None, version=VERSION):
+        """Encode to bytes; ``key`` (:class:`AuthKey`) appends the HMAC tag.
+
+        ``from_robot`` sets the direction bit; ``None`` means the type's own
+        direction (STATE: robot, COMMAND: station) and the station's for
+        HEARTBEAT and ESTOP.  ``version=1`` writes a v1 frame (no
+        direction bit, never with a key): for tests and v1 peers.
+        """
         cls = type(self)
         values = cls._values(self)
         cls._check(values)
+        if from_robot is None:
+            from_robot = cls.FROM is True
+        elif cls.FROM is not None and from_robot is not cls.FROM:
+            raise ProtocolError(Reason.WRONG_DIRECTION, f'{cls.TYPE.name} frames are sent by '
+                                                        f'the {_SIDE[cls.FROM]} only')
+        hflags = 0 if key is None else _AUTH
+        if version == VERSION:
+            hflags |= _FROM_ROBOT if from_robot else 0
+        elif version != VERSION_1 or key is not None:
+            raise ProtocolError(Reason.BAD_VERSION, f'cannot encode version {version!r}'
+                                + (' with a key' if version == VERSION_1 else ''))
         try:
-            body = cls._BODY.pack(SYNC, VERSION, cls.TYPE, 0 if key is None else _AUTH,
+            body = cls._BODY.pack(SYNC, version, cls.TYPE, hflags,
                                   values[0], values[1], values[2], cls.PAYLOAD_LEN, *values[3:])
         except (struct.error, TypeError, OverflowError) as exc:
             _check_uint('robot_id', values[0], U16_MAX)
@@ -263,9 +329,9 @@ class _Frame:
         return body + _CRC_PACK(_crc(body, CRC_INIT))
 
     @classmethod
-    def parse(cls, data, key=None):
+    def parse(cls, data, key=None, from_robot=None):
         """Decode ``data`` as a frame of this type (see :func:`decode`)."""
-        frame = decode(data, key)
+        frame = decode(data, key, from_robot)
         if type(frame) is not cls:
             raise ProtocolError(Reason.UNEXPECTED,
                                 f'expected {cls.TYPE.name}, got {frame.TYPE.name}')
@@ -311,6 +377,8 @@ def _frame_type(msg_type, payload_format):
 
 _TYPES = {}
 _AUTH = int(HeaderFlags.AUTH)
+_FROM_ROBOT = int(HeaderFlags.FROM_ROBOT)
+_SIDE = {True: 'robot', False: 'station'}
 _CRC_PACK = CRC.pack
 _set_class = object.__setattr__
 _STATE_FLAGS = int(StateFlags.ESTOP | StateFlags.LINK_LOSS | StateFlags.SATURATED)
@@ -339,6 +407,7 @@ class StateFrame(_Frame):
 
     FLOATS: ClassVar[tuple] = ('x', 'y', 'theta', 'v', 'beta', 'omega')
     FLAGS: ClassVar = _STATE_FLAGS
+    FROM: ClassVar = True
 
 
 @_frame_type(MsgType.COMMAND, '2dH')
@@ -358,6 +427,7 @@ class CommandFrame(_Frame):
 
     FLOATS: ClassVar[tuple] = ('v', 'beta')
     FLAGS: ClassVar = _COMMAND_FLAGS
+    FROM: ClassVar = False
 
 
 @_frame_type(MsgType.HEARTBEAT, '')
@@ -389,6 +459,7 @@ class EstopFrame(_Frame):
 
 MAX_FRAME = max(cls.SIZE_AUTH for cls in _TYPES.values())
 #: type byte | AUTH bit << 8  ->  (frame class, payload length, total length)
+_V2_HFLAGS = _AUTH | _FROM_ROBOT
 _LAYOUT = {}
 for _cls in _TYPES.values():
     _LAYOUT[_cls.TYPE] = (_cls, _cls.PAYLOAD_LEN, _cls.SIZE)
@@ -400,15 +471,16 @@ def _layout(header):
     """``(class, total length)`` announced by a header, or raise :class:`ProtocolError`.
 
     ``header`` holds at least :data:`HEADER_SIZE` bytes starting with the
-    sync bytes.  Only the structural fields are read: version, type, the
-    AUTH bit and the payload length.  Shared by :func:`decode` and
-    :class:`StreamFramer`.
+    sync bytes.  Only the structural fields are read: version (2, or 1),
+    type, the AUTH bit and the payload length.  Shared by :func:`decode`
+    and :class:`StreamFramer`.
     """
-    if header[2] != VERSION:
-        raise ProtocolError(Reason.BAD_VERSION, f'version {header[2]}, expected {VERSION}')
+    if header[2] != VERSION and header[2] != VERSION_1:
+        raise ProtocolError(Reason.BAD_VERSION, f'version {header[2]}, expected {VERSION} '
+                                                f'(or {VERSION_1} without a key)')
     layout = _LAYOUT.get(header[3] | (header[4] & _AUTH) << 8)
     if layout is None:
-        raise ProtocolError(Reason.BAD_TYPE, f'message type {header[3]} is not defined in v1')
+        raise ProtocolError(Reason.BAD_TYPE, f'message type {header[3]} is not defined')
     cls, payload_len, total = layout
     got = header[19] | header[20] << 8
     if got != payload_len:
@@ -417,19 +489,33 @@ def _layout(header):
     return cls, total
 
 
-def decode(data, key=None):
+def frame_from_robot(data):
+    """The direction bit of a decoded v2 frame's bytes: ``True`` if the robot sent it.
+
+    ``None`` for a v1 frame, which has no direction bit.
+    """
+    return bool(data[4] & _FROM_ROBOT) if data[2] == VERSION else None
+
+
+def decode(data, key=None, from_robot=None):
     """Decode one complete frame; raise :class:`ProtocolError` on bad input.
 
-    ``key`` is an :class:`AuthKey` or ``None``.  With a key, only frames with
-    a valid tag are accepted; without one, tagged frames are refused too
-    (they cannot be verified).
+    ``key`` is an :class:`AuthKey` or ``None``.  With a key, only v2 frames
+    with a valid tag are accepted (a v1 frame is ``bad_version``: no
+    downgrade); without one, tagged frames are refused too (they cannot be
+    verified) and v1 frames are decoded.  A v2 frame's direction bit must
+    match its type (STATE from the robot, COMMAND from the station) and,
+    unless ``from_robot`` is ``None``, equal ``from_robot``
+    (``wrong_direction``); so must the type of a v1 frame.
     """
     n = len(data)
     if n < MIN_FRAME:
         raise ProtocolError(Reason.TOO_SHORT, f'{n} bytes, a frame has at least {MIN_FRAME}')
     if data[0] != _SYNC0 or data[1] != _SYNC1:
         raise ProtocolError(Reason.BAD_SYNC, f'sync {bytes(data[:2]).hex()}, expected {SYNC.hex()}')
-    layout = _LAYOUT.get(data[3] | (data[4] & _AUTH) << 8) if data[2] == VERSION else None
+    version = data[2]
+    layout = _LAYOUT.get(data[3] | (data[4] & _AUTH) << 8) \
+        if version == VERSION or version == VERSION_1 else None
     if layout is None or data[19] | data[20] << 8 != layout[1]:
         _layout(data)                               # raises, naming the field
     cls, _, total = layout
@@ -441,10 +527,26 @@ def decode(data, key=None):
     if got != want:
         raise ProtocolError(Reason.BAD_CRC, f'CRC 0x{got:04x}, computed 0x{want:04x}')
     hflags = data[4]
-    if hflags:
-        if hflags != _AUTH:
-            raise ProtocolError(Reason.BAD_VALUE,
-                                f'header flags 0x{hflags:02x} set reserved bits')
+    if version == VERSION:
+        if hflags & ~_V2_HFLAGS:
+            raise ProtocolError(Reason.BAD_VALUE, f'header flags 0x{hflags:02x} set reserved '
+                                                  f'bits 0x{hflags & ~_V2_HFLAGS:02x}')
+        sent_by_robot = bool(hflags & _FROM_ROBOT)
+    else:
+        if key is not None:
+            raise ProtocolError(Reason.BAD_VERSION, f'version {VERSION_1} frames are refused '
+                                                    f'when a key is configured (no downgrade)')
+        if hflags & ~_AUTH:
+            raise ProtocolError(Reason.BAD_VALUE, f'header flags 0x{hflags:02x} set reserved '
+                                                  f'bits 0x{hflags & ~_AUTH:02x}')
+        sent_by_robot = cls.FROM if cls.FROM is not None else from_robot
+    if (cls.FROM is not None and sent_by_robot is not cls.FROM) or \
+            (from_robot is not None and sent_by_robot is not from_robot):
+        raise ProtocolError(Reason.WRONG_DIRECTION,
+                            f'{cls.TYPE.name} from the {_SIDE[bool(sent_by_robot)]}'
+                            + ('' if from_robot is None else
+                               f', this end takes frames from the {_SIDE[from_robot]}'))
+    if hflags & _AUTH:
         if key is None:
             raise ProtocolError(Reason.BAD_AUTH, 'frame carries a tag but no key is configured')
         tag_at = body_end - TAG_SIZE
@@ -459,9 +561,9 @@ def decode(data, key=None):
     return frame
 
 
-def encode(frame, key=None):
-    """Encode ``frame``; the same as ``frame.serialize(key)``."""
-    return frame.serialize(key)
+def encode(frame, key=None, from_robot=None, version=VERSION):
+    """Encode ``frame``; the same as ``frame.serialize(key, from_robot, version)``."""
+    return frame.serialize(key, from_robot, version)
 
 
 # ---------------------------------------------------------------------------
@@ -542,20 +644,33 @@ class StreamFramer:
 # replay window and endpoints
 
 
+SEQ_HALF = 1 << 31          # serial number arithmetic on the u32 seq (RFC 1982)
+
+
 class ReplayWindow:
     """Sliding anti-replay window on the sequence number (RFC 4303 style).
 
-    The newest accepted sequence number ``highest`` and the ``size - 1``
-    numbers below it are tracked in a bitmap.  A frame is accepted if its
-    number is above ``highest``, or inside the window and not seen before.
-    A number seen before is ``REPLAYED``, one below the window ``STALE``,
-    unless the frame's timestamp is newer than every timestamp accepted so
-    far: then the sender has restarted its counter (reboot or wrap-around)
-    and the window restarts at this frame (counted in :attr:`restarts`).
-    A replayed frame can never be newer than the frames it was copied from.
-    After a restart, frames stamped before the restart frame belong to the
-    old session and are ``STALE`` whatever their number, so the old
-    session's frames cannot be replayed into the new one.
+    Sequence numbers are compared in serial number arithmetic modulo 2**32
+    (RFC 1982): ``seq`` is *ahead* of the newest accepted number
+    ``highest`` when ``(seq - highest) mod 2**32`` is in ``[1, 2**31)``,
+    otherwise it is *behind* by ``(highest - seq) mod 2**32``.  So the wrap
+    from 0xFFFFFFFF to 0 is one step ahead, whatever the timestamps, and a
+    frame reordered across the wrap is inside the window like any other.
+
+    ``highest`` and the ``size - 1`` numbers behind it are tracked in a
+    bitmap.  A frame is accepted if it is ahead, or inside the window and
+    not seen before.  A number seen before is ``REPLAYED``, one behind the
+    window ``STALE``, unless the frame's timestamp is newer than every
+    timestamp accepted so far: then the sender has restarted its counter
+    (reboot) and the window restarts at this frame (counted in
+    :attr:`restarts`).  A replayed frame can never be newer than the frames
+    it was copied from.  After a restart, frames stamped before the restart
+    frame belong to the old session and are ``STALE`` whatever their
+    number, so the old session's frames cannot be replayed into the new one.
+
+    The window trusts the timestamps it is given: the receiver bounds them
+    against its clock first (:class:`Receiver`), so that one forged
+    far-future stamp cannot make every later frame look old.
     """
 
     def __init__(self, size=64):
@@ -564,6 +679,7 @@ class ReplayWindow:
         self.size = size
         self.highest = None
         self._bits = 0
+        self._mask = (1 << size) - 1
         self.newest_stamp = -1
         self.session_stamp = -1      # stamp of the frame that began the current session
         self.restarts = 0
@@ -574,13 +690,12 @@ class ReplayWindow:
         if stamp_us < self.session_stamp:
             raise ProtocolError(Reason.STALE, f'seq {seq} stamped {stamp_us} us, before the '
                                               f'sender restarted at {self.session_stamp} us')
-        if highest is None or seq > highest:
-            shift = self.size if highest is None else seq - highest
-            self._bits = ((self._bits << shift) | 1) & ((1 << self.size) - 1) \
-                if shift < self.size else 1
+        ahead = self.size if highest is None else (seq - highest) & U32_MAX
+        if 0 < ahead < SEQ_HALF:
+            self._bits = ((self._bits << ahead) | 1) & self._mask if ahead < self.size else 1
             self.highest = seq
         else:
-            offset = highest - seq
+            offset = (highest - seq) & U32_MAX
             if offset < self.size and not self._bits >> offset & 1:
                 self._bits |= 1 << offset
             elif stamp_us > self.newest_stamp:
@@ -596,39 +711,95 @@ class ReplayWindow:
 
 
 class Receiver:
-    """Accept frames for one robot: codec, authentication, robot id, replay window.
+    """Accept frames for one robot: codec, direction and type, robot id, timestamp, replay window.
 
     :meth:`accept` returns the frame or ``None``; every refusal is counted in
-    :attr:`counts` under its :class:`Reason` value and kept in
-    :attr:`last_error`.  Checks run cheapest first, and the replay window is
-    updated only by frames that passed everything else, so forged or foreign
-    frames cannot move it.
+    :attr:`counts` under its :class:`Reason` value and described by
+    :attr:`last_error` (built only when asked for).  Checks run cheapest
+    first, and nothing is changed by a frame that did not pass everything:
+    the replay window only sees frames of the right direction, type and
+    robot whose stamp is within ``max_offset_us`` of the receiver's clock
+    and not before ``not_before_us`` (the receiver's start, by default: a
+    frame stamped before this receiver existed belongs to a session it
+    never saw, so a recording replayed after a restart is ``STALE``).
+
+    Parameters
+    ----------
+    robot_id : int
+    key : AuthKey or None
+    window : int
+        Replay window size.
+    from_robot : bool or None
+        The direction this end takes (``True`` at the station); ``None``:
+        either (tests, tools).
+    types : iterable of frame classes, optional
+        The frame types this end takes; others are ``unexpected_type``.
+    max_offset_us : int or None
+        [us] bound on ``|stamp_us - now_us|``; ``None``: no bound.  It is
+        not applied to a frame given ``now_us = None`` (no clock yet).
+    not_before_us : int
+        [us] frames stamped earlier are ``STALE``.
     """
 
-    def __init__(self, robot_id, key=None, window=64):
+    def __init__(self, robot_id, key=None, window=64, from_robot=None, types=None,
+                 max_offset_us=None, not_before_us=-1):
         self.robot_id = robot_id
         self.key = key
         self.window = ReplayWindow(window)
+        self.from_robot = from_robot
+        self.types = None if types is None else frozenset(types)
+        self.max_offset_us = max_offset_us
+        self.not_before_us = not_before_us
         self.counts = {r.value: 0 for r in Reason}
         self.accepted = 0
-        self.last_error = None
+        self._last = None           # (reason, detail or a callable that makes it)
 
     def reject(self, reason, detail):
-        """Count a frame refused outside the codec (e.g. ``WRONG_PEER``)."""
+        """Count a frame refused outside the codec (e.g. ``WRONG_PEER``).
+
+        ``detail`` is a string or a callable making one when
+        :attr:`last_error` is read: the refusal path builds no string.
+        """
         self.counts[reason.value] += 1
-        self.last_error = ProtocolError(reason, detail)
+        self._last = (reason, detail)
         return None
 
-    def accept(self, data):
+    @property
+    def last_error(self):
+        """The newest refusal as a :class:`ProtocolError`, ``None`` before the first."""
+        if self._last is None:
+            return None
+        reason, detail = self._last
+        if isinstance(detail, ProtocolError):
+            return detail
+        return ProtocolError(reason, detail() if callable(detail) else detail)
+
+    def accept(self, data, now_us=None):
+        """The frame in ``data`` received at ``now_us`` [us], or ``None`` (counted)."""
         try:
-            frame = decode(data, self.key)
+            frame = decode(data, self.key, self.from_robot)
+            if self.types is not None and type(frame) not in self.types:
+                raise ProtocolError(Reason.UNEXPECTED,
+                                    f'{frame.TYPE.name} frames are not taken at this end')
             if frame.robot_id != self.robot_id:
                 raise ProtocolError(Reason.WRONG_ROBOT,
                                     f'robot_id {frame.robot_id}, expected {self.robot_id}')
-            self.window.accept(frame.seq, frame.stamp_us)
+            stamp = frame.stamp_us
+            if self.max_offset_us is not None and now_us is not None and \
+                    not -self.max_offset_us <= stamp - now_us <= self.max_offset_us:
+                raise ProtocolError(Reason.BAD_STAMP,
+                                    f'stamp {stamp} us is {(stamp - now_us) * 1e-6:+.6f} s from '
+                                    f'the clock ({now_us} us), beyond max_clock_offset = '
+                                    f'{self.max_offset_us * 1e-6:g} s')
+            if stamp < self.not_before_us:
+                raise ProtocolError(Reason.STALE,
+                                    f'stamp {stamp} us is before this receiver started '
+                                    f'({self.not_before_us} us): a recording from an earlier '
+                                    f'session')
+            self.window.accept(frame.seq, stamp)
         except ProtocolError as exc:
             self.counts[exc.reason.value] += 1
-            self.last_error = exc
+            self._last = (exc.reason, exc)
             return None
         self.accepted += 1
         return frame
@@ -639,16 +810,21 @@ class Receiver:
 
 
 class Sender:
-    """Number and encode the frames of one sender (one sequence counter)."""
+    """Number and encode the frames of one sender (one sequence counter).
 
-    def __init__(self, robot_id, key=None, seq=0):
+    ``from_robot``: the direction bit of every frame (``None``: each type's
+    own, the station's for HEARTBEAT and ESTOP).
+    """
+
+    def __init__(self, robot_id, key=None, seq=0, from_robot=None):
         self.robot_id = robot_id
         self.key = key
         self.seq = seq
+        self.from_robot = from_robot
 
     def pack(self, cls, stamp_us, *payload, **fields):
         frame = cls(self.robot_id, self.seq, stamp_us, *payload, **fields)
-        data = frame.serialize(self.key)
+        data = frame.serialize(self.key, self.from_robot)
         self.seq = (self.seq + 1) & U32_MAX
         return data
 

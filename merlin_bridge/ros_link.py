@@ -14,7 +14,8 @@ from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterVal
                               ParameterException)
 
 from merlin.ros_util import StartupError, declare, diag_array, diag_status, now_sec, set_result
-from merlin_bridge.protocol import Reason, Receiver, Sender, key_file_is_private, load_key
+from merlin_bridge.link import make_path
+from merlin_bridge.protocol import Sender, load_key
 from merlin_bridge.transport import TransportError, open_transport
 
 
@@ -61,25 +62,32 @@ class ParameterTable:
 
 
 class Endpoint:
-    """What both nodes share: parameters, key, link, receiver, sender and diagnostics.
+    """What both nodes share: parameters, key, link, receive path, sender and diagnostics.
 
-    ``params`` is the :class:`ParameterTable`; ``rx`` the
-    :class:`~merlin_bridge.protocol.Receiver` (robot id, key, replay window)
-    and ``tx`` the :class:`~merlin_bridge.protocol.Sender` of this end;
-    ``transport`` the open link (not yet reading: see :meth:`start`).
-    Raises :class:`StartupError` naming the value when any of them cannot
-    be set up.
+    ``params`` is the :class:`ParameterTable`; ``path`` the
+    :class:`~merlin_bridge.link.ReceivePath` (peer check, then
+    :class:`~merlin_bridge.protocol.Receiver`: direction and type, robot id,
+    key, timestamp bound, replay window; then ``path.link``), ``rx`` its
+    receiver and ``tx`` the :class:`~merlin_bridge.protocol.Sender` of this
+    end; ``transport`` the open link (not yet reading: see :meth:`start`).
+    ``from_robot`` is the direction this end receives, ``types`` the frame
+    classes it takes.  Raises :class:`StartupError` naming the value when
+    any of them cannot be set up.
     """
 
-    def __init__(self, node, table, choices, runtime, check, apply):
+    def __init__(self, node, table, choices, runtime, check, apply, from_robot, types):
         self.params = ParameterTable(node, table, choices, runtime, check, apply)
         p = self.params
         self._node = node
         self._logger = node.get_logger()
-        self.key = load_key_file(p['key_file'], self._logger)
-        self.rx = Receiver(p['robot_id'], self.key, p['replay_window'])
-        self.tx = Sender(p['robot_id'], self.key)
+        self.key = load_key_file(p['key_file'])
         self.transport = open_link(p.values)
+        self.path = make_path(p['robot_id'], self.key, p['replay_window'], from_robot, types,
+                              p['max_clock_offset'], lambda: now_sec(node),
+                              peer=self.transport.peer, link_timeout=p['link_timeout'])
+        self.rx = self.path.rx
+        self.link = self.path.link
+        self.tx = Sender(p['robot_id'], self.key, from_robot=not from_robot)
         self.diag_pub = node.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.inbox = None
         self.handler_errors = 0
@@ -95,15 +103,16 @@ class Endpoint:
         may only touch state no executor callback writes.  An exception in
         it is logged and counted (``handler_errors``) and reading goes on.
         ``on_diagnostics()`` runs every ``diagnostics_period`` on the steady
-        clock.
+        clock; refused frames are logged once a second at most, with counts.
         """
         node = self._node
+        accept = self.path.accept
 
         def handle(data, source):
             try:
-                frame = self.accept(data, source)
+                frame, now = accept(data, source)
                 if frame is not None:
-                    on_frame(frame, now_sec(node))
+                    on_frame(frame, now)
             except Exception as exc:  # noqa: BLE001 - a bug here must not stop the link
                 self.handler_errors += 1
                 if node.context.ok():        # not while shutting down (publishers go first)
@@ -115,36 +124,23 @@ class Endpoint:
             self.inbox = Inbox(node, handle)
             reader = self.inbox.put
         wall_timer(node, self.params['diagnostics_period'], on_diagnostics)
+        wall_timer(node, REFUSAL_LOG_PERIOD, self._log_refusals)
         self.transport.start(reader)
 
-    def accept(self, data, source):
-        """The frame in ``data`` from ``source``, or ``None`` (counted and logged).
-
-        A UDP datagram from anyone but the peer is refused (``wrong_peer``)
-        before decoding; then :meth:`Receiver.accept` runs.  A UDP transport
-        learning its peer learns it from accepted frames only.
-        """
-        transport = self.transport
-        if source is not None and not transport.is_peer(source):
-            return self.refuse(Reason.WRONG_PEER, f'frame from {source[0]}:{source[1]}, not '
-                                                  f'the peer of {transport.describe()}')
-        frame = self.rx.accept(data)
-        if frame is None:
-            self._logger.warning(f'frame refused: {self.rx.last_error}',
-                                 throttle_duration_sec=1.0)
-        elif source is not None:
-            transport.learn_peer(source)
-        return frame
+    def _log_refusals(self):
+        report = self.path.refusal_report()
+        if report:
+            self._logger.warning(report)
 
     def refuse(self, reason, detail):
-        """Count and log a frame refused by the node itself; returns ``None``."""
+        """Count a frame refused by the node itself; returns ``None``."""
         self.rx.reject(reason, detail)
-        self._logger.warning(f'frame refused: {self.rx.last_error}', throttle_duration_sec=1.0)
 
     def describe(self):
         """One line for the start-up log: robot, link and authentication."""
         return (f'robot {self.rx.robot_id}: {self.transport.describe()}, '
-                f'authentication {"on" if self.key else "off"}')
+                f'authentication {"on" if self.key else "off"}, '
+                f'max_clock_offset {self.rx.max_offset_us * 1e-6:g} s')
 
     def publish_status(self, name, level, message, link, now, values):
         """Publish this end's status: link and refusal counters, ``values``, transport counters.
@@ -169,23 +165,28 @@ class Endpoint:
 
     def close(self):
         self.transport.close()
+        try:
+            self._log_refusals()             # the counts since the last line
+        except Exception:  # noqa: BLE001 - shutting down: the logger may be gone
+            pass
 
 
-def load_key_file(path, logger):
+REFUSAL_LOG_PERIOD = 1.0     # [s] refused frames are logged at most this often, with counts
+
+
+def load_key_file(path):
     """The :class:`~merlin_bridge.protocol.AuthKey` in ``path``, ``None`` for ``''``.
 
     Refuses to start (:class:`StartupError`) on a missing or malformed
-    file; warns when group or others may read it.
+    file, and unless the file belongs to the running user with mode 0600
+    or stricter (the message says how to fix it).
     """
     if not path:
         return None
     try:
-        key = load_key(path)
+        return load_key(path)
     except ValueError as exc:
         raise StartupError(str(exc)) from None
-    if not key_file_is_private(path):
-        logger.warning(f'key_file {path!r} is readable by group or others: chmod 600 it')
-    return key
 
 
 def open_link(p):
@@ -194,7 +195,8 @@ def open_link(p):
         return open_transport(p['transport'], bind_address=p['bind_address'],
                               bind_port=p['bind_port'], peer_address=p['peer_address'],
                               peer_port=p['peer_port'], device=p['serial_device'],
-                              baud=p['baud'])
+                              baud=p['baud'], learn_peer=p.get('learn_peer', False),
+                              rx_buffer=p['rx_buffer'])
     except TransportError as exc:
         raise StartupError(str(exc)) from None
 

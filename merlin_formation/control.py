@@ -17,6 +17,18 @@ Modes
     Delay-compensated outputs (3.10) with the PD law (3.19); the derivative
     ``rho_dot(t - T)``, ``alpha_dot(t - T)`` is taken from the delayed
     signal through the formation kinematics (3.2) at the delayed states.
+``predictor``
+    Not in the dissertation (a Smith-predictor-type remedy).  The delayed
+    leader state is integrated forward over the measured delay with the
+    leader's own speed and yaw rate (its odometry twist; when the twist is
+    not sent, an estimate from its last two poses, see
+    :func:`leader_twist`), assuming they stayed constant, Eq. (2.20); then the
+    undelayed P law (3.3) and the undelayed linearization (3.4) are applied
+    at the present time with the follower's *current* state.  The feedback
+    path carries no delay, so the loop is ``e' = -k e`` whatever the delay;
+    the delay only enters as the prediction error, which is zero while the
+    leader's inputs are constant (an arc) and nonzero during its
+    manoeuvres.  ``d_rho``/``d_alpha`` are not used (as in ``p``).
 """
 import math
 from dataclasses import dataclass, field
@@ -26,7 +38,7 @@ from merlin_formation.history import StateHistory
 from merlin_formation.model import (Limits, finite_errors, formation_outputs,
                                     formation_rates, saturate, wrap, yaw_rate)
 
-MODES = ('uncompensated', 'p', 'pd')
+MODES = ('uncompensated', 'p', 'pd', 'predictor')
 
 
 def p_law(y_d, y_delayed, k):
@@ -82,6 +94,71 @@ def io_linearization(rho_dot, alpha_dot, rho, alpha, phi, v_L, wheelbase, eps=1e
                                     + alpha_dot * ca / den
                                     - v_L * math.sin(phi) * ca / (rho * den)))
     return v_F, beta_F
+
+
+def predict_arc(state, v, omega, tau):
+    """Pose after ``tau`` [s] with speed ``v`` [m/s] and yaw rate ``omega`` [rad/s] held.
+
+    Closed-form solution of Eq. (2.20) with constant inputs (an arc, or a
+    line for ``omega = 0``), written with the yaw rate so that it needs
+    neither the leader's wheelbase nor ``v != 0``.  ``tau`` may be negative.
+
+    Returns
+    -------
+    State
+        Stamped ``state.t + tau``, carrying ``v`` and ``omega``.
+    """
+    th = state.theta
+    dth = omega * tau                                              # Eq. (2.20) [rad]
+    if abs(dth) < 1e-9:
+        x = state.x + v * tau * (math.cos(th) - 0.5 * dth * math.sin(th))  # [m]
+        y = state.y + v * tau * (math.sin(th) + 0.5 * dth * math.cos(th))  # [m]
+    else:
+        r = v / omega                                              # turning radius [m]
+        x = state.x + r * (math.sin(th + dth) - math.sin(th))     # Eq. (2.20) [m]
+        y = state.y - r * (math.cos(th + dth) - math.cos(th))     # Eq. (2.20) [m]
+    return state._replace(t=state.t + tau, x=x, y=y, theta=wrap(th + dth), v=v, omega=omega)
+
+
+def estimate_twist(older, newer):
+    """Speed and yaw rate ``(v, omega)`` of the constant-input arc through two poses.
+
+    ``omega = wrap(theta_b - theta_a) / dt`` and ``v = s / dt`` with the arc
+    length ``s = c (dtheta / 2) / sin(dtheta / 2)`` over the chord ``c``; the
+    sign of ``v`` is that of the chord's projection on the mean heading.
+    Exact when the leader's inputs were constant between the two stamps.
+    Returns ``(0, 0)`` for ``dt <= 0``.
+    """
+    dt = newer.t - older.t                                         # [s]
+    if not dt > 0.0:
+        return 0.0, 0.0
+    dth = wrap(newer.theta - older.theta)                          # [rad]
+    dx, dy = newer.x - older.x, newer.y - older.y
+    chord = math.hypot(dx, dy)                                     # [m]
+    half = 0.5 * dth
+    arc = chord * (half / math.sin(half) if abs(half) > 1e-9 else 1.0)   # [m]
+    mean_heading = older.theta + half
+    sign = 1.0 if dx * math.cos(mean_heading) + dy * math.sin(mean_heading) >= 0.0 else -1.0
+    return sign * arc / dt, dth / dt                               # [m/s], [rad/s]
+
+
+def leader_twist(previous, newest, moved_tol=1e-6):
+    """The leader's ``(v, omega)`` for the predictor, and whether it was estimated.
+
+    The odometry twist is used as sent.  A twist of exactly ``(0, 0)`` while
+    the pose moved by more than ``moved_tol`` (m or rad) since the previous
+    accepted message means the twist is not sent (an odometry source that
+    fills only the pose): then the arc through the two poses,
+    :func:`estimate_twist`, is used.  ``previous`` may be ``None``.
+    """
+    if newest.v != 0.0 or newest.omega != 0.0 or previous is None:
+        return newest.v, newest.omega, False
+    moved = max(abs(newest.x - previous.x), abs(newest.y - previous.y),
+                abs(wrap(newest.theta - previous.theta)))
+    if moved <= moved_tol:
+        return 0.0, 0.0, False
+    v, omega = estimate_twist(previous, newest)
+    return v, omega, True
 
 
 @dataclass(frozen=True)
@@ -172,6 +249,7 @@ class Follower:
         self.cfg = cfg
         self.history = StateHistory(cfg.leader_timeout + 1.0)
         self.leader = None
+        self.leader_previous = None   # the accepted message before self.leader (predictor)
         self.counts = {'leader_received': 0, 'leader_dropped_old': 0,
                        'own_received': 0, 'own_dropped_old': 0,
                        'steps': 0, 'stopped_steps': 0, 'saturated_steps': 0,
@@ -183,6 +261,7 @@ class Follower:
         if self.leader is not None and state.t <= self.leader.t:
             self.counts['leader_dropped_old'] += 1  # rule 2
             return False
+        self.leader_previous = self.leader
         self.leader = state  # rule 3: keep the newest packet
         return True
 
@@ -213,6 +292,8 @@ class Follower:
             return self._stop(now, 'stale', delay=delay)
         if delay > cfg.delay_max + 1e-9:
             self.counts['over_delay_max'] += 1
+        if cfg.mode == 'predictor':
+            return self._predictor(now, own, lead, delay)
         if cfg.mode == 'uncompensated':
             me = own                                          # Eq. (3.9)
         else:
@@ -235,6 +316,28 @@ class Follower:
         v_raw, beta_raw = io_linearization(rho_dot, alpha_dot, rho, alpha, phi, lead.v,
                                            cfg.limits.wheelbase, cfg.eps)           # Eq. (3.12)
         v, beta = saturate(v_raw, beta_raw, cfg.limits)                             # Eq. (3.5)
+        sat = (v != v_raw) or (beta != beta_raw)
+        if sat:
+            self.counts['saturated_steps'] += 1
+        return Command(now, v, beta, yaw_rate(v, beta, cfg.limits.wheelbase), 'ok',
+                       rho, alpha, phi, delay, sat)
+
+    def _predictor(self, now, own, lead, delay):
+        """Mode ``predictor``: leader predicted to ``now``, then (3.3)-(3.4) undelayed."""
+        cfg = self.cfg
+        v_L, omega_L, estimated = leader_twist(self.leader_previous, lead)   # [m/s], [rad/s]
+        if estimated:
+            self.counts['twist_estimated'] = self.counts.get('twist_estimated', 0) + 1
+        lead_now = predict_arc(lead, v_L, omega_L, now - lead.t)   # Eq. (2.20) over the delay
+        rho, alpha, phi = formation_outputs(lead_now, own)         # Eq. (3.1), own state now
+        if rho < cfg.rho_min:
+            return self._stop(now, 'too_close', rho=rho, alpha=alpha, phi=phi, delay=delay)
+        g = cfg.gains
+        rho_dot = p_law(cfg.rho_d, rho, g.k_rho)                    # Eq. (3.3)
+        alpha_dot = g.k_alpha * wrap(cfg.alpha_d - alpha)          # Eq. (3.3)
+        v_raw, beta_raw = io_linearization(rho_dot, alpha_dot, rho, alpha, phi, v_L,
+                                           cfg.limits.wheelbase, cfg.eps)   # Eq. (3.4)
+        v, beta = saturate(v_raw, beta_raw, cfg.limits)             # Eq. (3.5)
         sat = (v != v_raw) or (beta != beta_raw)
         if sat:
             self.counts['saturated_steps'] += 1

@@ -8,17 +8,55 @@ and ``formation`` (``diagnostic_msgs/DiagnosticArray``: rho, alpha, phi,
 their desired values, the measured delay, the mode and the counters).
 
     ros2 run merlin follower --ros-args --params-file config/v_formation.yaml -r __ns:=/merlin2
+
+With ``lockstep: true`` (set by ``merlin scenario``, never on robots) the
+follower is a controller of the step protocol (docs/lockstep.md): it
+computes the step of an own odometry message only when that step's leader
+data is complete -- the leader odometry of the same stamp on a direct link,
+or, with ``leader_acked: true``, the delay buffer's ack of the step and
+every message it announces -- and feeds the law exactly those messages.
+Its watchdog stop is marked ``frame_id: watchdog`` and never answers a step.
+
+Monitoring, each published at most once per period of wall time (parameters
+with defaults: 0 = every step), so that none costs a measurable share of a
+lockstep run:
+
+``formation/values`` (``std_msgs/Float64MultiArray``, every ``values_period`` = 0.1 s)
+    plottable numbers, ``data[i]`` in the order of
+    :data:`merlin_formation.monitoring.VALUE_FIELDS` (``layout.dim[0].label``
+    names them): t [s], rho [m], alpha [rad], phi [rad], rho_d [m],
+    alpha_d [rad], e_rho [m], e_alpha [rad], delay [s], v [m/s], beta [rad],
+    omega [rad/s], ok (1 = tracking), saturated (1 = clipped by (3.5)).
+``/diagnostics`` (every ``diagnostics_period`` = 1.0 s)
+    the ``formation`` status, named by the fully qualified node name
+    (``/merlin2/follower``).
+``/formation_markers`` (``visualization_msgs/MarkerArray``, every ``markers_period`` = 0.5 s)
+    marker namespace = the fully qualified node name; id 0: the desired slot (sphere), id 1:
+    the link leader -> follower (line), both as the follower sees them
+    (newest, delayed, leader data), in frame ``<prefix>/odom``.
+``/tf`` (every ``tf_period`` = 0.1 s, only where ``tf2_msgs`` is importable: it is not on PyPI)
+    ``<prefix>/odom`` -> ``<prefix>/base_link`` from the own odometry.
+
+``frame_prefix`` (default: the namespace, ``merlin2/``) makes the frame ids
+unique; the command is stamped in ``<prefix>/base_link``.
 """
+import math
+import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import TwistStamped
 from nav_msgs.msg import Odometry
+from geometry_msgs.msg import PointStamped
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
-from merlin.ros_util import (DiagReport, StartupError, declare_table, fill_cmd, now_sec,
-                             odom_to_state, run, set_result, updated)
+from merlin.lockstep import ACK_SUFFIX, WATCHDOG, AckedInput, DirectInput, StepGate, stamp_ns
+from merlin.ros_util import (DiagReport, StartupError, declare_table, fill_cmd, lockstep_qos,
+                             node_options, now_sec, odom_to_state, run, set_result, updated)
 from merlin_formation import params as P
 from merlin_formation.control import Follower
+from merlin_formation.monitoring import (VALUE_NAMES, Every, desired_position, frame_prefix,
+                                         values_vector)
 
 WHY = {'no_own_state': 'no own odometry yet', 'no_leader': 'no leader data yet',
        'stale': 'leader data too old', 'no_history': 'own state at the leader stamp not stored',
@@ -40,8 +78,8 @@ def configure(values):
 
 class FollowerNode(Node):
 
-    def __init__(self):
-        super().__init__('follower')
+    def __init__(self, **kw):
+        super().__init__('follower', **kw)
         values = declare_table(self, P.FOLLOWER)
         try:
             cfg, warnings = configure(values)
@@ -52,7 +90,7 @@ class FollowerNode(Node):
         self.get_logger().info(
             f'mode {cfg.mode}, rho_d {cfg.rho_d} m, alpha_d {cfg.alpha_d} rad, gains '
             f'k_rho {cfg.gains.k_rho} k_alpha {cfg.gains.k_alpha} d_rho {cfg.gains.d_rho} '
-            f'd_alpha {cfg.gains.d_alpha}, certified for delays up to {cfg.delay_max} s')
+            f'd_alpha {cfg.gains.d_alpha}, {P.certified_text(cfg)}')
         self.own_timeout = values['own_timeout']
         self.follower = Follower(cfg)
         self.last_status = None
@@ -60,14 +98,36 @@ class FollowerNode(Node):
         self.watchdog_stopped = False
         self.cmd = TwistStamped()
         self.diag = DiagReport(self.get_fully_qualified_name(), self.get_namespace())
-        self.pub_cmd = self.create_publisher(TwistStamped, 'cmd_vel', 10)
-        self.pub_form = self.create_publisher(DiagnosticArray, 'formation', 10)
-        self.create_subscription(Odometry, 'leader/odom', self.on_leader, 50)
-        self.create_subscription(Odometry, 'odom', self.on_own, 50)
+        self.pub_cmd = self.create_publisher(TwistStamped, 'cmd_vel', 50)
+        self.pub_form = self.create_publisher(DiagnosticArray, 'formation', 50)
+        self.setup_monitoring(values)
+        self.gate = None
+        if values['lockstep']:
+            acked = values['leader_acked']
+            self.leader_in = AckedInput('leader') if acked else DirectInput('leader')
+            self.gate = StepGate([self.leader_in])
+            self.create_subscription(Odometry, 'leader/odom', self.on_leader_step,
+                                     lockstep_qos() if acked else 50)
+            if acked:
+                self.create_subscription(PointStamped,
+                                         self.resolve_topic_name('leader/odom') + ACK_SUFFIX,
+                                         self.on_ack, lockstep_qos())
+            self.create_subscription(Odometry, 'odom', self.on_own_step, 50)
+            self.parked_since = (None, 0.0)
+            self.create_timer(1.0, self.check_parked,
+                              clock=Clock(clock_type=ClockType.STEADY_TIME))
+            self.get_logger().info('lockstep controller; leader data '
+                                   + ('acked by its source' if acked else 'direct'))
+        else:
+            self.create_subscription(Odometry, 'leader/odom', self.on_leader, 50)
+            self.create_subscription(Odometry, 'odom', self.on_own, 50)
         self.add_on_set_parameters_callback(self.on_set)
         self.create_timer(max(self.own_timeout / 2.0, 0.05), self.watchdog)
 
     def on_set(self, changes):
+        if any(c.name in ('lockstep', 'leader_acked') for c in changes):
+            return set_result('lockstep and leader_acked are fixed at start; restart the '
+                              'follower to change them')
         try:
             cfg, warnings = configure(updated(self, P.FOLLOWER, changes))
         except ValueError as exc:
@@ -78,6 +138,11 @@ class FollowerNode(Node):
         for c in changes:
             if c.name == 'own_timeout':
                 self.own_timeout = c.value
+            elif c.name in self.every:
+                self.every[c.name].period = float(c.value)
+                self.next_output = -math.inf
+            elif c.name == 'frame_prefix':
+                self.set_frames(c.value)
         return set_result(None)
 
     def on_leader(self, msg):
@@ -87,9 +152,53 @@ class FollowerNode(Node):
         self.last_own_wall = now_sec(self)
         self.watchdog_stopped = False
         self.follower.on_own(odom_to_state(msg))
-        cmd = self.follower.command()
-        self.pub_cmd.publish(fill_cmd(self.cmd, cmd.t, cmd.v, cmd.omega))
+        self.answer(self.follower.command(), msg.header.stamp)
+
+    def answer(self, cmd, stamp):
+        """Publish the command stamped like the own odometry it answers, and the report."""
+        fill_cmd(self.cmd, cmd.t, cmd.v, cmd.omega, self.base_frame)
+        self.cmd.header.stamp.sec, self.cmd.header.stamp.nanosec = stamp.sec, stamp.nanosec
+        self.pub_cmd.publish(self.cmd)
         self.report(cmd)
+
+    # -- lockstep (docs/lockstep.md) -------------------------------------------
+    def on_leader_step(self, msg):
+        if isinstance(self.leader_in, AckedInput):
+            self.leader_in.on_data(msg)
+        else:
+            self.leader_in.on_data(stamp_ns(msg.header.stamp), msg)
+        self.run_steps()
+
+    def on_ack(self, msg):
+        self.leader_in.on_ack(stamp_ns(msg.header.stamp), msg.point.x, msg.header.frame_id)
+        self.run_steps()
+
+    def on_own_step(self, msg):
+        self.last_own_wall = now_sec(self)
+        self.watchdog_stopped = False
+        self.gate.on_own(stamp_ns(msg.header.stamp), msg)
+        self.run_steps()
+
+    def run_steps(self):
+        for _, own, inputs in self.gate.ready_steps():
+            for m in inputs['leader']:
+                self.follower.on_leader(odom_to_state(m))
+            self.follower.on_own(odom_to_state(own))
+            self.answer(self.follower.command(), own.header.stamp)
+
+    def check_parked(self):
+        """Say once per step what a step parked for over a second (wall) waits for."""
+        t_ns = self.gate.parked()
+        since_t, since_wall = self.parked_since
+        wall = time.monotonic()
+        if t_ns is None or t_ns != since_t:
+            self.parked_since = (t_ns, wall)
+            return
+        if since_wall is not None and wall - since_wall >= 1.0:
+            self.get_logger().warning(f'step t = {t_ns * 1e-9:.3f} s parked for '
+                                      f'{wall - since_wall:.1f} s: waiting for '
+                                      + self.gate.waiting_for())
+            self.parked_since = (t_ns, None)
 
     def watchdog(self):
         """Own odometry silent for own_timeout (node clock): command a stop, say so once."""
@@ -98,7 +207,7 @@ class FollowerNode(Node):
         age = now_sec(self) - self.last_own_wall
         if age > self.own_timeout:
             self.watchdog_stopped = True
-            self.pub_cmd.publish(fill_cmd(self.cmd, now_sec(self), 0.0, 0.0))
+            self.pub_cmd.publish(fill_cmd(self.cmd, now_sec(self), 0.0, 0.0, frame_id=WATCHDOG))
             self.get_logger().warning(f'own odometry silent for {age:.2f} s > own_timeout '
                                       f'{self.own_timeout} s: stopping the robot')
 
@@ -121,14 +230,103 @@ class FollowerNode(Node):
                   'e_rho': cmd.rho - cfg.rho_d, 'e_alpha': cmd.alpha - cfg.alpha_d,
                   'delay': cmd.delay, 'mode': cfg.mode, 'status': cmd.status,
                   'v': cmd.v, 'beta': cmd.beta, 'saturated': cmd.saturated}
+        lead = self.follower.leader
+        values['leader_stamp'] = lead.t if lead is not None else math.nan
         values.update(self.follower.counts)
         values['own_out_of_order'] = self.follower.history.out_of_order
+        if self.gate is not None:
+            values['own_duplicates'] = self.gate.own_duplicates
+            if isinstance(self.leader_in, DirectInput):
+                values['leader_duplicates'] = self.leader_in.duplicates
         text = 'tracking' if cmd.status == 'ok' else 'stopped: ' + WHY[cmd.status]
         self.pub_form.publish(self.diag.update(cmd.t, level, text, values))
+        now = time.monotonic()
+        if now >= self.next_output:
+            self.publish_outputs(cmd, now)
+
+    # -- monitoring (rate-limited, wall clock) -----------------------------------
+    def setup_monitoring(self, values):
+        from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+        from visualization_msgs.msg import Marker, MarkerArray
+        self.every = {k: Every(values[k]) for k in ('values_period', 'diagnostics_period',
+                                                     'markers_period', 'tf_period')}
+        self.next_output = -math.inf
+        self.values_msg = Float64MultiArray()
+        self.values_msg.layout.dim = [MultiArrayDimension(
+            label=','.join(VALUE_NAMES), size=len(VALUE_NAMES), stride=len(VALUE_NAMES))]
+        self.pub_values = self.create_publisher(Float64MultiArray, 'formation/values', 10)
+        self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self.markers = MarkerArray()
+        slot, link = Marker(), Marker()
+        for i, (m, kind) in enumerate(((slot, Marker.SPHERE), (link, Marker.LINE_STRIP))):
+            m.ns, m.id, m.type, m.action = self.get_fully_qualified_name(), i, kind, Marker.ADD
+            m.pose.orientation.w = 1.0
+            m.color.a = 1.0
+        slot.scale.x = slot.scale.y = slot.scale.z = 0.3          # [m]
+        slot.color.g = 1.0
+        link.scale.x = 0.05                                        # [m] line width
+        link.color.b = 1.0
+        link.points = [type(slot.pose.position)(), type(slot.pose.position)()]
+        self.markers.markers = [slot, link]
+        self.pub_markers = self.create_publisher(MarkerArray, '/formation_markers', 10)
+        self.tf = self.pub_tf = None
+        try:
+            from geometry_msgs.msg import TransformStamped
+            from tf2_msgs.msg import TFMessage
+        except ImportError:         # tf2_msgs is not on PyPI: no TF in a venv
+            self.get_logger().debug('tf2_msgs not importable: no TF')
+        else:
+            self.tf = TFMessage(transforms=[TransformStamped()])
+            self.pub_tf = self.create_publisher(TFMessage, '/tf', 10)
+        self.set_frames(values['frame_prefix'])
+
+    def set_frames(self, param):
+        prefix = frame_prefix(param, self.get_namespace())
+        self.odom_frame, self.base_frame = prefix + 'odom', prefix + 'base_link'
+        for m in self.markers.markers:
+            m.header.frame_id = self.odom_frame
+        if self.tf is not None:
+            tr = self.tf.transforms[0]
+            tr.header.frame_id, tr.child_frame_id = self.odom_frame, self.base_frame
+
+    def publish_outputs(self, cmd, now):
+        """Publish every monitoring output whose period is over; schedule the next check."""
+        e = self.every
+        cfg = self.follower.cfg
+        if e['values_period'].due(now):
+            self.values_msg.data = values_vector(cmd, cfg.rho_d, cfg.alpha_d)
+            self.pub_values.publish(self.values_msg)
+        if e['diagnostics_period'].due(now):
+            self.pub_diag.publish(self.diag.msg)
+        own = self.follower.history.newest
+        lead = self.follower.leader
+        if e['markers_period'].due(now) and own is not None and lead is not None:
+            slot, link = self.markers.markers
+            slot.pose.position.x, slot.pose.position.y = desired_position(
+                lead, own.theta, cfg.rho_d, cfg.alpha_d)
+            a, b = link.points
+            a.x, a.y, b.x, b.y = float(lead.x), float(lead.y), float(own.x), float(own.y)
+            for m in self.markers.markers:
+                m.header.stamp = self.diag.msg.header.stamp
+            self.pub_markers.publish(self.markers)
+        if self.tf is not None and e['tf_period'].due(now) and own is not None:
+            tr = self.tf.transforms[0]
+            tr.header.stamp = self.diag.msg.header.stamp
+            t = tr.transform
+            t.translation.x, t.translation.y = float(own.x), float(own.y)
+            t.rotation.z, t.rotation.w = math.sin(own.theta / 2.0), math.cos(own.theta / 2.0)
+            self.pub_tf.publish(self.tf)
+        self.next_output = min(ev.next for k, ev in e.items()
+                               if k != 'tf_period' or self.tf is not None)
 
     def close(self):
         c = self.follower.counts
         self.get_logger().info('counts: ' + ', '.join(f'{k}={v}' for k, v in c.items()))
+
+
+def compose(argv):
+    """The node for ``merlin compose``, with its own arguments ``argv``."""
+    return [FollowerNode(**node_options(argv))]
 
 
 def main(args=None):

@@ -13,16 +13,16 @@ from geometry_msgs.msg import TwistStamped
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
 
-from merlin.ros_util import (StartupError, declare_table, fill_cmd, now_sec, run, set_result,
-                             stamp_to_sec, updated)
+from merlin.ros_util import (SimTimeCheck, StartupError, declare_table, fill_cmd, node_options,
+                             now_sec, run, set_result, stamp_to_sec, updated)
 from merlin_formation import params as P
 from merlin_formation.model import saturate, steering_from_yaw_rate, yaw_rate
 
 
 class LeaderNode(Node):
 
-    def __init__(self):
-        super().__init__('leader')
+    def __init__(self, **kw):
+        super().__init__('leader', **kw)
         values = declare_table(self, P.LEADER)
         try:
             self.path = P.leader_path(values)
@@ -38,6 +38,7 @@ class LeaderNode(Node):
         self.create_subscription(Odometry, 'odom', self.on_odom, 50)
         self.create_subscription(TwistStamped, 'teleop/cmd_vel', self.on_teleop, 10)
         self.add_on_set_parameters_callback(self.on_set)
+        self.sim_time_check = SimTimeCheck(self)     # teleop_timeout is on the node clock
         self.get_logger().info('teleop relay' if self.path is None else
                                f'path {self.path.kind}: v {self.path.v} m/s, beta '
                                f'{self.path.beta} rad')
@@ -73,6 +74,11 @@ class LeaderNode(Node):
             v, beta = 0.0, 0.0
         v, beta = saturate(v, beta, self.limits)   # Eq. (3.5)
         self.pub.publish(fill_cmd(self.cmd, t, v, yaw_rate(v, beta, self.limits.wheelbase)))
+
+
+def compose(argv):
+    """The node for ``merlin compose``, with its own arguments ``argv``."""
+    return [LeaderNode(**node_options(argv))]
 
 
 def main(args=None):

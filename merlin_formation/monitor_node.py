@@ -18,9 +18,11 @@ import sys
 from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
+from std_msgs.msg import Header
 
-from merlin.ros_util import (StartupError, declare_table, diag_values, odom_to_state,
-                             refuse_live_changes, run)
+from merlin.lockstep import OBSERVED_TOPIC, ObserverProgress, stamp_ns
+from merlin.ros_util import (SimTimeCheck, StartupError, declare_table, diag_values, node_options,
+                             odom_to_state, refuse_live_changes, run, stamp_to_sec)
 from merlin_formation import params as P
 from merlin_formation.history import StateHistory
 from merlin_formation.model import formation_outputs
@@ -44,8 +46,8 @@ def parse_links(robots, links):
 
 class MonitorNode(Node):
 
-    def __init__(self):
-        super().__init__('monitor')
+    def __init__(self, **kw):
+        super().__init__('monitor', **kw)
         values = declare_table(self, P.MONITOR)
         try:
             errors = P.check_ranges(P.MONITOR, values)
@@ -61,21 +63,41 @@ class MonitorNode(Node):
         self.hist = {r: StateHistory(5.0) for r in values['robots']}
         self.series = {f: ([], [], []) for _, f in self.links}      # t, rho, alpha
         self.view = {f: {} for _, f in self.links}                  # last formation values
+        self.view_t = {f: -1.0 for _, f in self.links}              # and its stamp [s]
         self.leader_of = {f: lead for lead, f in self.links}
         self.followers_of = {}
         for lead, f in self.links:
             self.followers_of.setdefault(lead, []).append(f)
+        self.raw_view = {}                                          # parsed when needed
         for r in values['robots']:
             self.create_subscription(Odometry, f'/{r}/odom', lambda m, r=r: self.on_odom(r, m), 50)
         for _, f in self.links:
             self.create_subscription(DiagnosticArray, f'/{f}/formation',
-                                     lambda m, f=f: self.on_formation(f, m), 10)
+                                     lambda m, f=f: self.on_formation(f, m), 50)
+        # lockstep: say how far every stream has been processed, so that the sim never
+        # runs so far ahead that a queue overflows (docs/lockstep.md)
+        self.progress = None
+        if values['lockstep']:
+            self.progress = ObserverProgress(
+                [f'/{r}/odom' for r in values['robots']] + [f'/{f}/formation' for _, f in
+                                                             self.links], values['ts'])
+            self.observed = Header(frame_id=self.get_fully_qualified_name())
+            self.observed_pub = self.create_publisher(Header, OBSERVED_TOPIC, 50)
         self.t = 0.0
         refuse_live_changes(self, 'monitor')
+        self.sim_time_check = SimTimeCheck(self)     # its table period is on the node clock
         if values['period'] > 0.0:
             self.create_timer(values['period'], self.print_table)
 
+    def observe(self, stream, stamp):
+        if self.progress is not None:
+            p = self.progress.on_stamp(stream, stamp_ns(stamp))
+            if p is not None:
+                self.observed.stamp.sec, self.observed.stamp.nanosec = divmod(p, 1_000_000_000)
+                self.observed_pub.publish(self.observed)
+
     def on_odom(self, robot, msg):
+        self.observe(f'/{robot}/odom', msg.header.stamp)
         s = odom_to_state(msg)
         self.t = max(self.t, s.t)
         self.hist[robot].append(s)
@@ -86,11 +108,18 @@ class MonitorNode(Node):
             fs = self.hist[f].at(s.t)
             if fs is not None:
                 self._sample(f, fs)
-        if self.duration and not self.final and s.t >= self.duration - 1e-9 and all(
-                h.newest is not None and h.newest.t >= self.duration - 1e-9
-                for h in self.hist.values()):
-            self.final = True
-            self.write_summary()       # complete: the runner waits for this file
+        self.check_final()
+
+    def check_final(self):
+        """Write the summary once every robot's odometry and every follower's formation
+        report of the last step are in (the runner waits for this file)."""
+        end = self.duration - 1e-9
+        if not self.duration or self.final or not all(
+                h.newest is not None and h.newest.t >= end for h in self.hist.values()) \
+                or not all(t >= end for t in self.view_t.values()):
+            return
+        self.final = True
+        self.write_summary()
 
     def _sample(self, f, fs):
         ts, rho, alpha = self.series[f]
@@ -105,10 +134,20 @@ class MonitorNode(Node):
         alpha.append(a)
 
     def on_formation(self, f, msg):
+        self.observe(f'/{f}/formation', msg.header.stamp)
         if msg.status:
-            self.view[f] = diag_values(msg.status[0])
+            self.raw_view[f] = msg.status[0]          # parsed only when shown (cheap per step)
+            self.view_t[f] = stamp_to_sec(msg.header.stamp)
+            self.check_final()
+
+    def views(self):
+        for f, st in self.raw_view.items():
+            self.view[f] = diag_values(st)
+        self.raw_view = {}
+        return self.view
 
     def print_table(self):
+        self.views()
         lines = [f't = {self.t:8.2f} s   {"follower":<10} {"rho":>8} {"e_rho":>8} '
                  f'{"alpha":>8} {"e_alpha":>8} {"delay":>6}  status']
         for lead, f in self.links:
@@ -125,6 +164,7 @@ class MonitorNode(Node):
         sys.stdout.flush()
 
     def summary(self):
+        self.views()
         out = {}
         for _, f in self.links:
             ts, rho, alpha = self.series[f]
@@ -132,7 +172,8 @@ class MonitorNode(Node):
             s = summarize(ts, rho, alpha, self.settle, view.get('rho_d', math.nan),
                           view.get('alpha_d', math.nan))
             s['counts'] = {k: v for k, v in view.items() if isinstance(v, float)
-                           and k.endswith(('received', 'dropped_old', 'steps', 'over_delay_max'))}
+                           and k.endswith(('received', 'dropped_old', 'steps', 'over_delay_max',
+                                           'duplicates'))}
             out[f] = s
         return {'followers': out, 'settle_time': self.settle, 'duration': self.t}
 
@@ -148,6 +189,11 @@ class MonitorNode(Node):
     def close(self):
         s = self.write_summary()
         sys.stdout.write(format_table(s['followers'], self.settle) + '\n')
+
+
+def compose(argv):
+    """The node for ``merlin compose``, with its own arguments ``argv``."""
+    return [MonitorNode(**node_options(argv))]
 
 
 def main(args=None):

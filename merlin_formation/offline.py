@@ -14,6 +14,7 @@ from typing import Dict
 
 import numpy as np
 
+from merlin.lockstep import step_time
 from merlin_formation.control import Follower
 from merlin_formation.delay import DelayLine
 from merlin_formation.model import State, formation_outputs, saturate, step
@@ -30,6 +31,7 @@ class Result:
     rho: Dict[str, np.ndarray]          # follower -> true rho (3.1) [m]
     alpha: Dict[str, np.ndarray]        # follower -> true alpha (3.1) [rad]
     delay: Dict[str, np.ndarray]        # follower -> measured delay (rule 4) [s]
+    leader_t: Dict[str, np.ndarray]     # follower -> stamp of the leader data used [s]
     status: Dict[str, list]             # follower -> Command.status per step
     counts: Dict[str, dict]             # follower -> Follower counts + link counts
 
@@ -64,10 +66,11 @@ def simulate(scn, duration=None):
     links = {lk.follower: lk.leader for lk in scn.links}
     log = {r: np.zeros((steps, 5)) for r in scn.robots}
     delay = {f: np.full(steps, np.nan) for f in followers}
+    leader_t = {f: np.full(steps, np.nan) for f in followers}
     status = {f: [] for f in followers}
-    t_arr = np.arange(steps) * ts
+    t_arr = np.array([step_time(k, ts) for k in range(steps)])   # [s], as stamped
     for k in range(steps):
-        t = k * ts
+        t = step_time(k, ts)            # as the nodes read it from the stamp [s]
         meas = {}
         for r in scn.robots:
             s = true[r]._replace(t=t)
@@ -89,6 +92,8 @@ def simulate(scn, duration=None):
             cmd = fol.command()
             inputs[f] = (cmd.v, cmd.beta)
             delay[f][k] = cmd.delay
+            if fol.leader is not None:
+                leader_t[f][k] = fol.leader.t
             status[f].append(cmd.status)
         for r in scn.robots:
             v, beta = saturate(*inputs.get(r, (0.0, 0.0)), lim)   # Eq. (3.5)
@@ -99,4 +104,4 @@ def simulate(scn, duration=None):
         counts[f] = dict(fol.counts)
         if f in lines:
             counts[f].update({f'link_{k}': v for k, v in lines[f].counts.items()})
-    return Result(t_arr, log, rho, alpha, delay, status, counts)
+    return Result(t_arr, log, rho, alpha, delay, leader_t, status, counts)

@@ -35,13 +35,35 @@ LIMITS = (
           0.0, math.pi / 2),
 )
 
+LOCKSTEP = (
+    Param('lockstep', False, 'take part in the lockstep of a simulation (docs/lockstep.md): '
+          'compute a step only when its inputs are complete; never on robots'),
+)
+
+#: The follower's monitoring outputs (issue 11, items 9-11): each is published at most once
+#: per period of wall time [s] (0 = every control step), so that none costs a measurable share
+#: of a lockstep run; TF only where tf2_msgs is importable (not on PyPI).
+MONITORING = (
+    Param('frame_prefix', '', 'prefix of the frame ids <prefix>/odom and <prefix>/base_link; '
+          'empty = the namespace (merlin2/odom), "/" = none (odom)'),
+    Param('values_period', 0.1, 'wall period of the numeric formation/values topic '
+          '(Float64MultiArray, plottable); 0 = every step', 's', 0.0, 3600.0),
+    Param('diagnostics_period', 1.0, 'wall period of the status on /diagnostics '
+          '(named by the fully qualified node name); 0 = every step', 's', 0.0, 3600.0),
+    Param('markers_period', 0.5, 'wall period of the formation markers on /formation_markers '
+          '(visualization_msgs/MarkerArray: desired slot, link); 0 = every step', 's',
+          0.0, 3600.0),
+    Param('tf_period', 0.1, 'wall period of the TF <prefix>/odom -> <prefix>/base_link '
+          '(only where tf2_msgs is importable); 0 = every step', 's', 0.0, 3600.0),
+)
+
 _F = FollowerConfig(rho_d=2.0, alpha_d=0.0, gains=Gains(0.6767, 0.6767, -0.1353, -0.1353))
 FOLLOWER = LIMITS + (
     Param('rho_d', _F.rho_d, 'desired separation rho_d', 'm', 0.0, 100.0),
     Param('alpha_d', _F.alpha_d, 'desired bearing alpha_d of the leader', 'rad',
           -math.pi / 2, math.pi / 2),
-    Param('mode', _F.mode, 'control law: uncompensated (3.9), p (3.11) or pd (3.19)',
-          choices=MODES),
+    Param('mode', _F.mode, 'control law: uncompensated (3.9), p (3.11), pd (3.19) or '
+          'predictor (leader predicted over the delay, then (3.3)-(3.4))', choices=MODES),
     Param('k_rho', _F.gains.k_rho, 'proportional gain k_rho', '1/s', 0.0, 100.0),
     Param('k_alpha', _F.gains.k_alpha, 'proportional gain k_alpha', '1/s', 0.0, 100.0),
     Param('d_rho', _F.gains.d_rho, 'derivative gain d_rho (pd mode)', None, -1.0, 1.0),
@@ -54,7 +76,10 @@ FOLLOWER = LIMITS + (
           0.0, 100.0),
     Param('own_timeout', 0.5, 'own odometry older than this (node clock) stops the robot',
           's', 0.0, 60.0),
-)
+) + LOCKSTEP + (
+    Param('leader_acked', False, 'lockstep: the leader data comes from a source that acks each '
+          'step (a delay buffer); false = the leader odometry itself, stamped like the step'),
+) + MONITORING
 
 _D = DelayConfig()
 DELAY_BUFFER = (
@@ -67,7 +92,7 @@ DELAY_BUFFER = (
     Param('seed', _D.seed, 'random seed of the delay and loss draws', None, 0, 2 ** 31 - 1),
     Param('max_pending', _D.max_pending, 'messages held at most; more are dropped and counted',
           None, 1, 10 ** 7),
-)
+) + LOCKSTEP
 
 _P = LeaderPath()
 LEADER = LIMITS + (
@@ -89,8 +114,10 @@ SIM = LIMITS + (
     Param('cmd_timeout', 0.5, 'a robot whose command is older than this stops', 's',
           0.0, 60.0),
     Param('lockstep', True, 'advance only when every robot has answered the last odometry'),
-    Param('lockstep_timeout', 2.0, 'wall time to wait for the answers before stepping anyway',
-          's', 0.0, 60.0),
+    Param('lockstep_timeout', 2.0, 'wall time to wait for every answer of a step; then the sim '
+          'names the silent controller and exits with code 3', 's', 0.0, 60.0),
+    Param('lockstep_drop_after', 0, 'drop a robot from the lockstep after this many timeouts '
+          'in a row and log it (0 = every timeout is an error)', None, 0, 1000000),
     Param('rate', 0.0, 'sim seconds per wall second; 0 = as fast as lockstep allows', None,
           0.0, 1000.0),
     Param('publish_clock', True, 'publish /clock (run other nodes with use_sim_time)'),
@@ -101,8 +128,10 @@ SIM = LIMITS + (
           0.0, 1e7),
     Param('expect_subscribers', [0], 'per robot: odom subscribers to wait for before the '
           'clock starts (0 = at least one)'),
-    Param('expect_acks', 0, 'delay buffers (/clock_ack publishers) to wait for before the '
-          'clock starts', None, 0, 10000),
+    Param('observers', [''], 'lockstep: nodes that report on /lockstep/observed (monitor, '
+          'recorder); the sim stays at most observer_window steps ahead of each'),
+    Param('observer_window', 25, 'steps the sim may run ahead of its slowest observer', None,
+          1, 100000),
     Param('start_timeout', 30.0, 'start anyway after this wall time without full discovery',
           's', 0.0, 3600.0),
 )
@@ -115,7 +144,8 @@ MONITOR = (
     Param('duration', 0.0, 'also write the summary as soon as every robot\'s odometry reached '
           'this sim time (0 = only at exit)', 's', 0.0, 1e7),
     Param('period', 1.0, 'table print period (wall clock)', 's', 0.0, 3600.0),
-)
+    Param('ts', 0.1, 'sampling period Ts of the watched robots', 's', 0.001, 10.0),
+) + LOCKSTEP
 
 
 def defaults(table):
@@ -190,17 +220,44 @@ def leader_path(values):
     return _build(LEADER, values, make)
 
 
+#: Appended to every gain check of mode ``uncompensated`` (issue 11, item 19).
+UNCOMPENSATED_NOTE = ('; mode uncompensated: its loop (3.9) has no delay, so this (3.15) '
+                      'check for delay_max is conservative')
+
+
+def certified_text(cfg):
+    """What the follower's start log says its gains were checked for (see :func:`gain_errors`)."""
+    if cfg.mode == 'predictor':
+        return 'certified for any delay (the predictor loop has no delay: (3.3))'
+    if cfg.mode == 'uncompensated':
+        return (f'checked against (3.15) for delays up to {cfg.delay_max} s (conservative: '
+                'the loop (3.9) has no delay)')
+    return f'certified for delays up to {cfg.delay_max} s'
+
+
 def gain_errors(cfg):
     """Thm 3.1/3.2 checks of a follower's gains for its ``delay_max``.
 
     Returns ``(errors, warnings, checks)``: errors name the value and the
     bound of Eq. (3.15)/(3.23); warnings flag stable but oscillatory gains.
+    Mode ``predictor`` closes the loop on the current own state and the
+    predicted leader, so its feedback path has no delay: the check is (3.3)
+    without delay (``k > 0``, root ``-k``) for any ``delay_max``; the delay
+    only enters as the prediction error (zero for constant leader inputs).
+    Mode ``uncompensated`` is checked against (3.15) for ``delay_max`` too,
+    though its loop (3.9) closes on the current own state and has no delay
+    either; every message says so: the check is conservative there.
     """
+    from dataclasses import replace
+
     from merlin_formation.gains import check_gain
     g = cfg.gains
     pd = cfg.mode == 'pd'
-    checks = [check_gain('rho', g.k_rho, g.d_rho if pd else 0.0, cfg.delay_max),
-              check_gain('alpha', g.k_alpha, g.d_alpha if pd else 0.0, cfg.delay_max)]
+    T = 0.0 if cfg.mode == 'predictor' else cfg.delay_max
+    checks = [check_gain('rho', g.k_rho, g.d_rho if pd else 0.0, T),
+              check_gain('alpha', g.k_alpha, g.d_alpha if pd else 0.0, T)]
+    if cfg.mode == 'uncompensated':
+        checks = [replace(c, message=c.message + UNCOMPENSATED_NOTE) for c in checks]
     errors = [c.message for c in checks if not c.stable]
     warnings = [c.message for c in checks if c.stable and c.oscillatory]
     return errors, warnings, checks

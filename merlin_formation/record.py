@@ -57,6 +57,31 @@ def read_odometry(path, robots):
     return {r: np.array(sorted(v)).reshape(-1, 6) for r, v in rows.items()}
 
 
+def read_formation(path, followers, keys=('leader_stamp', 'delay')):
+    """``{follower: (K, 1 + len(keys)) array of t, *keys}`` from ``/<f>/formation``.
+
+    The values are the follower's own per-step report (``repr`` floats, so
+    exact); a missing or non-numeric value reads as NaN.
+    """
+    rows = {f: [] for f in followers}
+    topics = {f'/{f}/formation': f for f in followers}
+    with AnyReader([Path(path)], default_typestore=TYPESTORE) as reader:
+        conns = [c for c in reader.connections if c.topic in topics]
+        for conn, _, raw in reader.messages(connections=conns):
+            m = reader.deserialize(raw, conn.msgtype)
+            if not m.status:
+                continue
+            kv = {v.key: v.value for v in m.status[0].values}
+            row = [m.header.stamp.sec + m.header.stamp.nanosec * 1e-9]
+            for k in keys:
+                try:
+                    row.append(float(kv.get(k, 'nan')))
+                except ValueError:
+                    row.append(float('nan'))
+            rows[topics[conn.topic]].append(row)
+    return {f: np.array(sorted(v)).reshape(-1, 1 + len(keys)) for f, v in rows.items()}
+
+
 def formation_series(odom, links):
     """True ``(t, rho, alpha)`` per follower from odometry at equal stamps, Eq. (3.1)."""
     out = {}

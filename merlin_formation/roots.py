@@ -149,7 +149,8 @@ def _lambertw_asy(z, k):
 # --------------------------------------------------------------------------
 
 def _psi(a, d):
-    return d * a - a * math.exp(a)  # Definition 3.1, real a
+    # Definition 3.1, real a: d a - a e^a = a ((d - 1) - expm1(a)), exact near a = 0, d = 1
+    return a * ((d - 1.0) - math.expm1(a))
 
 
 def critical_points(d):
@@ -160,7 +161,7 @@ def critical_points(d):
     """
     x = d * math.e
     if d > 0.0:
-        return [lambertw(x, 0).real - 1.0], False
+        return [_polish_critical(lambertw(x, 0).real - 1.0, d)], False
     if d == 0.0:
         return [-1.0], False
     if abs(d / _E2 + 1.0) <= SNAP:
@@ -170,11 +171,48 @@ def critical_points(d):
     return [lambertw(x, -1).real - 1.0, lambertw(x, 0).real - 1.0], False
 
 
-def _bisect(f, lo, hi):
-    """Root of ``f`` in ``[lo, hi]``, where ``f`` changes sign, to ``1e-15 + 4 eps |a|``."""
+def _polish_critical(a, d):
+    """Newton on ``log(1 + a) + a = log d`` (the log of (3.34)), for ``d > 0``.
+
+    ``a = W_0(d e) - 1`` is accurate to rounding in ``W`` but not relative to
+    ``a`` itself when ``d`` is near 1 (``a ~ (d - 1)/2``); in this form
+    ``log1p`` keeps the small ``a`` exact.
+    """
+    target = math.log1p(d - 1.0) if d > 0.5 else math.log(d)
+    for _ in range(3):
+        if not a > -1.0:
+            break
+        step = (math.log1p(a) + a - target) / (1.0 / (1.0 + a) + 1.0)
+        a -= step
+        if abs(step) <= sys.float_info.epsilon * abs(a):
+            break
+    return a
+
+
+def _bisect(f, lo, hi, df=None):
+    """Root of ``f`` in ``[lo, hi]``, where ``f`` changes sign, to a relative ``4 eps``.
+
+    The tolerance is relative (``4 eps |a|``, floored at the smallest normal
+    float), because the root of (3.22) near 0 is ``a ~ -kT/(1 - d)``: an
+    absolute tolerance would leave its sign to chance for ``kT < 1e-15``.
+    A bracket that straddles 0 is first split at 0.  With the derivative
+    ``df`` the result is polished by safeguarded Newton steps (kept only
+    while they stay in the bracket and reduce ``|f|``).
+    """
     f_lo = f(lo)
-    while hi - lo > 1e-15 + 4.0 * sys.float_info.epsilon * max(abs(lo), abs(hi)):
+    if lo < 0.0 < hi:
+        f_0 = f(0.0)
+        if f_0 == 0.0:
+            return 0.0
+        if (f_0 < 0.0) == (f_lo < 0.0):
+            lo, f_lo = 0.0, f_0
+        else:
+            hi = 0.0
+    tiny = sys.float_info.min
+    while hi - lo > 4.0 * sys.float_info.epsilon * max(abs(lo), abs(hi)) + tiny:
         mid = 0.5 * (lo + hi)
+        if not lo < mid < hi:
+            break                                   # adjacent floats
         f_mid = f(mid)
         if f_mid == 0.0:
             return mid
@@ -182,7 +220,22 @@ def _bisect(f, lo, hi):
             lo, f_lo = mid, f_mid
         else:
             hi = mid
-    return 0.5 * (lo + hi)
+    a = 0.5 * (lo + hi)
+    if df is None:
+        return a
+    f_a = f(a)
+    for _ in range(3):                              # Newton polish inside [lo, hi]
+        slope = df(a)
+        if f_a == 0.0 or slope == 0.0 or not math.isfinite(slope):
+            break
+        b = a - f_a / slope
+        if not lo <= b <= hi:
+            break
+        f_b = f(b)
+        if not abs(f_b) < abs(f_a):
+            break
+        a, f_a = b, f_b
+    return a
 
 
 def _real_roots(kap, d):
@@ -194,11 +247,19 @@ def _real_roots(kap, d):
     ``d = -e^-2``, ``a = -2``).
     """
     crit, inflection = critical_points(d)
+    # relative to the parameters: kT moves by SNAP |kT|, and Psi(c) by SNAP |c d| when d
+    # does (dPsi/dd = c at a critical point); an absolute floor would take kT = 1e-16 to be
+    # the double root Psi(c) = 3e-33 of d = 1 - 1e-16
     roots = [(c, 3 if inflection else 2) for c in crit
-             if abs(kap - _psi(c, d)) <= SNAP * max(1.0, abs(kap))]
+             if abs(kap - _psi(c, d)) <= SNAP * (abs(kap) + abs(c * d))]
 
     def f(a):
-        return d * a - a * math.exp(min(a, 700.0)) - kap   # Psi(a) - kT
+        # Psi(a) - kT = a (d - e^a) - kT, with d - e^a = (d - 1) - expm1(a): no cancellation
+        # near a = 0, where the root is ~ -kT/(1 - d) for small kT (Definition 3.1)
+        return a * ((d - 1.0) - math.expm1(min(a, 700.0))) - kap
+
+    def df(a):
+        return (d - 1.0) - math.expm1(min(a, 700.0)) - a * math.exp(min(a, 700.0))  # Psi'(a)
 
     def sign_at(a):
         if a == math.inf:
@@ -230,7 +291,7 @@ def _real_roots(kap, d):
             hi = finite(hi, lo, s_hi)
         if lo is None or hi is None:
             continue               # e.g. d = -1e-320: Psi(a) = kT only at |a| ~ kT/|d| > 1e308
-        roots.append((_bisect(f, lo, hi), 1))
+        roots.append((_bisect(f, lo, hi, df), 1))
     return roots
 
 

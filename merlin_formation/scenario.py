@@ -167,6 +167,7 @@ def load(name_or_path):
         robots = list(sim.get('robots') or [])
         if not robots:
             raise ScenarioError(f'{fname}: /**/sim: robots is empty')
+        check_keys(doc, fname, robots)
         ts = float(sim.get('ts', 0.1))
         initial = {}
         for r in robots:
@@ -191,6 +192,8 @@ def load(name_or_path):
             try:
                 followers[fol] = P.follower_config(node_params(doc, f'/{fol}/follower'))
                 delay = P.delay_config(node_params(doc, f'/{fol}/delay_buffer')) if buffers else None
+                if delay is not None and delay.delay_max <= 0.0:
+                    delay = None        # a zero-delay link is a direct link (no buffer)
             except ValueError as exc:
                 raise ScenarioError(f'{fname}: {fol}: {exc}') from None
             links.append(Link(lead, fol, delay))
@@ -209,6 +212,58 @@ def load(name_or_path):
         raise
     except (ValueError, TypeError) as exc:
         raise ScenarioError(f'{fname}: {exc}') from None
+
+
+#: The parameters each node that a scenario starts declares (the tables of params.py).
+NODE_TABLES = {'follower': P.FOLLOWER, 'delay_buffer': P.DELAY_BUFFER, 'sim': P.SIM,
+               'leader': P.LEADER, 'monitor': P.MONITOR}
+#: Declared by rcl itself on every node.
+RCL_PARAMS = ('use_sim_time',)
+#: The keys of the ``merlin_scenario`` entry.
+META_KEYS = ('description', 'duration', 'settle_time', 'leader', 'links', 'delay_buffers')
+
+
+def _known(node, robots):
+    """Names a node declares; ``node = None``: any scenario node (a shared section)."""
+    tables = NODE_TABLES.values() if node is None else [NODE_TABLES[node]]
+    names = {p.name for t in tables for p in t} | set(RCL_PARAMS)
+    if node in (None, 'sim'):
+        names |= {f'{r}.initial_pose' for r in robots}       # declared per listed robot
+    return names
+
+
+def _unknown(fname, where, key, known):
+    import difflib
+    close = difflib.get_close_matches(key, sorted(known), n=1)
+    hint = f" (did you mean '{close[0]}'?)" if close else ''
+    return ScenarioError(f"{fname}: {where}: unknown parameter '{key}'{hint}")
+
+
+def check_keys(doc, fname, robots):
+    """Refuse keys that no node of the scenario declares, with a "did you mean" hint.
+
+    A section for a known node (``/**/follower``, ``/merlin2/delay_buffer``,
+    ...) may only set that node's parameters (:data:`NODE_TABLES`, rcl's
+    ``use_sim_time`` and, for ``sim``, ``<robot>.initial_pose`` of a listed
+    robot); a shared section (``/**``, ``/**/*``) those of any scenario
+    node.  Sections of other nodes (a bridge, ...) are not checked.
+    """
+    meta = doc[META].get('ros__parameters') or {}
+    for key in meta:
+        if key not in META_KEYS:
+            raise _unknown(fname, META, key, META_KEYS)
+    for key, body in doc.items():
+        if key == META or not isinstance(body, dict):
+            continue
+        node = str(key).rstrip('/').rsplit('/', 1)[-1]
+        if '*' in node:
+            node = None
+        elif node not in NODE_TABLES:
+            continue
+        known = _known(node, robots)
+        for name in _flatten(body.get('ros__parameters') or {}):
+            if name not in known:
+                raise _unknown(fname, key, name, known)
 
 
 def _check_tree(fname, root, links):
@@ -251,10 +306,19 @@ class NodeSpec:
     arguments: Tuple[str, ...] = ()      # program arguments before --ros-args
     nodes: int = 1                       # nodes in the process (delay_buffer --link ...)
     label: str = ''                      # log name, when namespace + name do not tell
+    sim_time: bool = True                # run on /clock (use_sim_time)
 
     def ros_args(self, params_file, use_sim_time=True):
-        """Arguments, then ``--ros-args ...``; the simulator itself never uses sim time."""
-        use_sim_time = use_sim_time and self.executable != 'sim'
+        """Arguments, then ``--ros-args ...``; the simulator itself never uses sim time.
+
+        A ``compose`` spec holds its node specs in ``arguments``; its
+        arguments are ``--node EXECUTABLE ARGS...`` for each of them.
+        """
+        if self.executable == 'compose':
+            return [
+                a for spec in self.arguments
+                for a in ['--node', spec.executable] + spec.ros_args(params_file, use_sim_time)]
+        use_sim_time = use_sim_time and self.sim_time and self.executable != 'sim'
         args = list(self.arguments) + ['--ros-args', '-r', f'__node:={self.name}']
         if self.namespace:
             args += ['-r', f'__ns:={self.namespace}']
@@ -280,23 +344,28 @@ def _param_text(v):
 
 
 def node_specs(scn, summary_file=None, sim_overrides=(), extra_subscribers=0,
-               group_buffers=0):
+               group_buffers=0, lockstep=True, compose=0, observers=()):
     """Every node of the scenario, each to run in its own process.
 
     With ``group_buffers = n > 0`` the delay buffers share processes, up to
     ``n`` per process (one node per link, ``delay_buffer --link
     NS:INPUT:OUTPUT ...``), which saves a process and a DDS participant per
-    link in large formations.
+    link in large formations.  With ``compose = n > 0`` the nodes run
+    together the way a component container runs them (``merlin compose``):
+    sim, leader and monitor in one process, the followers and delay buffers
+    in ``n`` more.
 
     The same list feeds the ``scenario`` runner and the launch file.  The
     simulator is told how many subscribers each ``odom`` topic will have
     (own controller, delay buffers or direct followers, the monitor and
     ``extra_subscribers`` such as a recorder), so that it starts the clock
-    only when every node is listening, and how many delay buffers will
-    acknowledge its clock ticks (``/clock_ack``).
+    only when every node is listening.  With ``lockstep`` the followers and
+    delay buffers take part in the step protocol (docs/lockstep.md) and need
+    no sim time: they compute from the stamps of their inputs.
     """
     expect = {r: 1 for r in scn.robots}          # the monitor
     expect[scn.leader] += 1                      # the leader node
+    step = (('lockstep', True),) if lockstep else ()
     specs = [NodeSpec('leader', 'leader', f'/{scn.leader}')]
     for f in order(scn):
         lk = scn.link_of(f)
@@ -305,19 +374,23 @@ def node_specs(scn, summary_file=None, sim_overrides=(), extra_subscribers=0,
         if lk.delay is not None:
             specs.append(NodeSpec('delay_buffer', 'delay_buffer', f'/{f}',
                                   remappings=(('input', f'/{lk.leader}/odom'),
-                                              ('output', f'/{f}/leader/odom'))))
-            specs.append(NodeSpec('follower', 'follower', f'/{f}'))
+                                              ('output', f'/{f}/leader/odom')),
+                                  parameters=step, sim_time=not lockstep))
+            specs.append(NodeSpec('follower', 'follower', f'/{f}',
+                                  parameters=step + ((('leader_acked', True),) if lockstep
+                                                     else ()), sim_time=not lockstep))
         else:
             specs.append(NodeSpec('follower', 'follower', f'/{f}',
-                                  remappings=(('leader/odom', f'/{lk.leader}/odom'),)))
+                                  remappings=(('leader/odom', f'/{lk.leader}/odom'),),
+                                  parameters=step, sim_time=not lockstep))
     mon = [('robots', list(scn.robots)),
            ('links', [f'{lk.leader}>{lk.follower}' for lk in scn.links]),
            ('settle_time', scn.settle_time), ('duration', scn.duration)]
     if summary_file:
         mon.append(('summary_file', str(summary_file)))
-    specs.append(NodeSpec('monitor', 'monitor', '', parameters=tuple(mon)))
+    specs.append(NodeSpec('monitor', 'monitor', '', parameters=tuple(mon) + step))
     buffers = [s for s in specs if s.executable == 'delay_buffer']
-    if group_buffers > 0 and buffers:
+    if group_buffers > 0 and buffers and not compose:
         specs = [s for s in specs if s.executable != 'delay_buffer']
         for i in range(0, len(buffers), group_buffers):
             group = buffers[i:i + group_buffers]
@@ -326,9 +399,32 @@ def node_specs(scn, summary_file=None, sim_overrides=(), extra_subscribers=0,
                                               f'{dict(b.remappings)["output"]}'))
             # the node name stays delay_buffer: the params file's keys must match
             specs.insert(1, NodeSpec('delay_buffer', 'delay_buffer', '', arguments=links,
-                                     nodes=len(group), label=f'delay_buffers{i // group_buffers}'))
+                                     nodes=len(group), label=f'delay_buffers{i // group_buffers}',
+                                     parameters=group[0].parameters,
+                                     sim_time=group[0].sim_time))
     sim_params = (('duration', scn.duration),
                   ('expect_subscribers', [expect[r] + extra_subscribers for r in scn.robots]),
-                  ('expect_acks', len(buffers)))
-    sim = NodeSpec('sim', 'sim', '', parameters=sim_params + tuple(sim_overrides))
-    return [sim] + specs
+                  ('lockstep', bool(lockstep)))
+    if lockstep:
+        sim_params += (('observers', ['/monitor'] + list(observers)),)
+    sim = NodeSpec('sim', 'sim', '', parameters=sim_params + tuple(sim_overrides),
+                   sim_time=False)
+    specs = [sim] + specs
+    if compose > 0:
+        specs = composed(specs, compose)
+    return specs
+
+
+def composed(specs, n):
+    """The specs as ``merlin compose`` processes: the station, then ``n`` for the rest.
+
+    A link's delay buffer and follower stay in the same process.
+    """
+    station = [s for s in specs if s.executable in ('sim', 'leader', 'monitor')]
+    rest = [s for s in specs if s not in station]
+    by_ns = {}
+    for s in rest:
+        by_ns.setdefault(s.namespace, []).append(s)
+    groups = [station] + [[s for ns in list(by_ns)[i::n] for s in by_ns[ns]] for i in range(n)]
+    return [NodeSpec('compose', 'compose', '', arguments=tuple(g), nodes=len(g),
+                     label=f'compose{i}') for i, g in enumerate(groups) if g]

@@ -43,6 +43,13 @@ def parse_args(argv):
     ap.add_argument('--group-buffers', type=int, nargs='?', const=5, default=0, metavar='N',
                     help='run the delay buffers N to a process (one node per link; N = 5 '
                          'without a value); default: one process per node, as on robots')
+    ap.add_argument('--compose', type=int, nargs='?', const=1, default=0, metavar='N',
+                    help='run the nodes like a component container (merlin compose): sim, '
+                         'leader and monitor in one process, followers and delay buffers in N '
+                         'more (N = 1 without a value); default: one process per node')
+    ap.add_argument('--lockstep-timeout', type=float, metavar='S',
+                    help="the sim's lockstep_timeout [s wall]: a controller silent this long "
+                         'fails the run, naming it and the step (default: the file, else 2)')
     ap.add_argument('--offline', action='store_true',
                     help='run the offline simulator instead of ROS nodes')
     ap.add_argument('--no-record', action='store_true', help='do not write the MCAP bag')
@@ -143,6 +150,23 @@ class Processes:
         text = (self.out / 'logs' / f'{label}.log').read_text(errors='replace')
         return '\n'.join(text.splitlines()[-n:])
 
+    def failure(self, label, code):
+        """What to say when process ``label`` died: its log tail, and the tails of the
+        nodes that tail names (the sim names the controller that did not answer, a
+        parked controller names the source it waits for)."""
+        text = f'process {label} exited with code {code}:\n' + self.tail(label)
+        seen, todo = {label}, [text]
+        while todo:
+            chunk = todo.pop()
+            for other, _, _ in self.procs:
+                node = '/' + other.replace('_', '/', 1) if '_' in other else '/' + other
+                if other not in seen and (node in chunk or f'/{other}' in chunk):
+                    seen.add(other)
+                    more = f'\n--- log of {other} (last lines) ---\n' + self.tail(other)
+                    text += more
+                    todo.append(more)
+        return text
+
 
 FASTDDS_PROFILE = '''<?xml version="1.0" encoding="UTF-8"?>
 <!-- Written by merlin scenario.  With ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST,
@@ -205,20 +229,36 @@ def run_ros(scn, args, out):
         summary_file.unlink()                     # an older run's, in the same --out
     record = not args.no_record
     specs = S.node_specs(scn, summary_file=summary_file,
-                         sim_overrides=(('rate', float(args.rate)),
-                                        ('lockstep', not args.free_run)),
-                         extra_subscribers=1,     # the recorder listens, bag or not
-                         group_buffers=args.group_buffers)
+                         sim_overrides=(('rate', float(args.rate)),) + (
+                             (('lockstep_timeout', float(args.lockstep_timeout)),)
+                             if args.lockstep_timeout is not None else ()),
+                         extra_subscribers=1 if record else 0,   # the recorder's bag
+                         group_buffers=args.group_buffers, lockstep=not args.free_run,
+                         compose=args.compose,
+                         observers=('/scenario_recorder',) if record else ())
     dds_environment(out, len(specs) + 1)
     rclpy.init(args=[])
     procs = Processes(out)
     rec = None
+    done = False
     try:
         rec = Recorder(scn, out / 'bag' if record else None)
         ex = SingleThreadedExecutor()
         ex.add_node(rec)
-        for spec in specs:
+        # the station (the sim's process) starts last, once the recorder hears every
+        # other node's topics: a reader that matches late misses the first messages
+        station = specs[0]
+        for spec in specs[1:]:
             procs.start(spec, scn.path)
+        if record:
+            waiting = rec.unmatched(exclude_station=True)
+            end = time.monotonic() + 30.0
+            while waiting and time.monotonic() < end and not procs.dead():
+                ex.spin_once(timeout_sec=0.05)
+                waiting = rec.unmatched(exclude_station=True)
+            if waiting:
+                log(args.quiet, f'[scenario] recording starts without publishers on {waiting}')
+        procs.start(station, scn.path)
         log(args.quiet, f'[scenario] {scn.name}: {len(specs)} processes, logs in {out / "logs"}')
         t_wall0 = time.monotonic()
         last = 0.0
@@ -227,8 +267,7 @@ def run_ros(scn, args, out):
             dead = procs.dead()
             if dead:
                 label, code = dead[0]
-                raise RuntimeError(f'process {label} exited with code {code}:\n'
-                                   + procs.tail(label))
+                raise RuntimeError(procs.failure(label, code))
             now = time.monotonic()
             if now - t_wall0 > args.timeout:
                 raise RuntimeError(f'timed out after {args.timeout} s wall at t = {rec.t:.2f} s')
@@ -244,9 +283,17 @@ def run_ros(scn, args, out):
         end = time.monotonic() + 30.0
         while not summary_file.is_file() and time.monotonic() < end and not procs.dead():
             ex.spin_once(timeout_sec=0.05)
+        # and the recording holds every follower's report of every step
+        steps = int(round(duration / scn.ts)) + 1
+        end = time.monotonic() + 10.0
+        while record and time.monotonic() < end and not procs.dead() and any(
+                rec.counts().get(f'/{lk.follower}/formation', 0) < steps for lk in scn.links):
+            ex.spin_once(timeout_sec=0.05)
         usage = procs.usage()
+        done = True
     finally:
-        procs.stop()
+        # after a failure a node may be stopped or hung: do not wait long for it
+        procs.stop(grace=10.0 if done else 1.0)
         if rec is not None:
             rec.close()
             rec.destroy_node()
@@ -290,6 +337,11 @@ def guarded(prog, fn, *args):
     except KeyboardInterrupt:
         sys.stderr.write(f'{prog}: interrupted\n')
         return None, 130
+    except Exception as exc:       # rclpy's ExternalShutdownException: SIGTERM while spinning
+        if type(exc).__name__ != 'ExternalShutdownException':
+            raise
+        sys.stderr.write(f'{prog}: terminated\n')
+        return None, 143
 
 
 def main(args=None):
@@ -313,6 +365,12 @@ def main(args=None):
         if a.group_buffers < 0:
             raise S.ScenarioError(f'--group-buffers {a.group_buffers} must be >= 1 '
                                   '(links per process)')
+        if a.lockstep_timeout is not None and not 0.0 < a.lockstep_timeout <= 60.0:
+            raise S.ScenarioError(f'--lockstep-timeout {a.lockstep_timeout} must lie in '
+                                  '(0, 60] s')
+        if a.compose < 0:
+            raise S.ScenarioError(f'--compose {a.compose} must be >= 1 (processes for the '
+                                  'followers and delay buffers)')
         if a.rate < 0 or (a.free_run and not a.rate > 0):
             raise S.ScenarioError(f'--rate {a.rate} must be >= 0, and > 0 with --free-run')
         check(scn)

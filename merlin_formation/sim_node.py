@@ -3,19 +3,20 @@
 Simulates every robot named in ``robots`` with the car-like kinematics
 (2.20) under the limits (3.5): consumes ``/<robot>/cmd_vel``
 (TwistStamped), publishes ``/<robot>/odom`` (Odometry) every ``ts``, and
-optionally drives ``/clock`` so that all other nodes (started with
+optionally drives ``/clock`` so that other nodes (started with
 ``use_sim_time:=true``) run on sim time.
 
-With ``lockstep`` the simulator publishes step ``k`` and waits until every
-robot that has a ``cmd_vel`` publisher has answered it (a command stamped
-with that odometry's stamp) before it integrates to step ``k + 1``; that
-lets a whole formation run faster than real time and stay correct.  Each
-step publishes ``/clock`` first; when delay buffers acknowledge clock ticks
-on ``/clock_ack`` (they do on sim time), the step's odometry follows only
-once all of them have released what is due, so every follower sees the same
-data at every step as in the offline simulator.  A
-robot whose command is older than ``cmd_timeout`` (sim time) is stopped,
-as MERLIN's on-board safety does.
+With ``lockstep`` the simulator follows the step protocol of
+docs/lockstep.md (:mod:`merlin.lockstep`): it publishes step ``k``
+(``/clock``, then every robot's odometry stamped ``t_k``) and integrates to
+step ``k + 1`` only when every controlled robot has answered step ``k``
+with a command stamped exactly ``t_k``.  A watchdog stop
+(``frame_id: watchdog``) is never an answer.  A controller that does not
+answer within ``lockstep_timeout`` (``start_timeout`` for the first step,
+which includes discovery) is an error: the sim names it and the step and
+exits with code 3, unless ``lockstep_drop_after`` allows dropping the robot.
+Without lockstep a robot whose command is older than ``cmd_timeout`` (sim
+time) is stopped, as MERLIN's on-board safety does.
 """
 import random
 import time
@@ -28,31 +29,33 @@ from rclpy.qos import QoSProfile
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Header
 
-from merlin.ros_util import (StartupError, declare, declare_table, diag_array, diag_status,
-                             refuse_live_changes, run, sec_to_stamp, stamp_to_sec,
-                             state_to_odom)
+from merlin.lockstep import (OBSERVED_TOPIC, WATCHDOG, AnswerTracker, ObserverWindow, stamp_ns,
+                             step_ns)
+from merlin.ros_util import (NodeExit, StartupError, declare, declare_table, diag_array,
+                             diag_status, node_options, refuse_live_changes, run, sec_to_stamp,
+                             stamp_to_sec, state_to_odom)
 from merlin_formation import params as P
 from merlin_formation.model import State, saturate, steering_from_yaw_rate, step
 
 
 class Robot:
-    __slots__ = ('name', 'state', 'v', 'omega', 'beta', 'cmd_t', 'answered', 'pub',
-                 'sub', 'odom', 'stopped')
+    __slots__ = ('name', 'state', 'v', 'omega', 'beta', 'cmd_t', 'pub', 'sub', 'odom',
+                 'stopped', 'timeouts')
 
     def __init__(self, name, pose):
         self.name = name
         self.state = State(0.0, *pose)
         self.v = self.omega = self.beta = 0.0
         self.cmd_t = None        # stamp of the newest command [s]
-        self.answered = -1.0     # newest odometry stamp this robot answered [s]
         self.stopped = False
+        self.timeouts = 0        # consecutive lockstep timeouts
         self.odom = Odometry()
 
 
 class SimNode(Node):
 
-    def __init__(self):
-        super().__init__('sim')
+    def __init__(self, **kw):
+        super().__init__('sim', **kw)
         values = declare_table(self, P.SIM)
         try:
             self.limits = P.limits_from(values)
@@ -65,6 +68,7 @@ class SimNode(Node):
         self.cmd_timeout = values['cmd_timeout']
         self.lockstep = values['lockstep']
         self.lock_timeout = values['lockstep_timeout']
+        self.drop_after = values['lockstep_drop_after']
         self.rate = values['rate']
         if not self.lockstep and self.rate <= 0.0:
             raise StartupError('sim: rate = 0 (as fast as possible) needs lockstep = true; '
@@ -73,7 +77,6 @@ class SimNode(Node):
         expect = list(values['expect_subscribers'])
         self.expect = expect + [0] * (len(values['robots']) - len(expect))
         self.start_timeout = values['start_timeout']
-        self.expect_acks = values['expect_acks']
         self.created = time.monotonic()
         self.noise = (values['noise_xy'], values['noise_theta'])
         self.rng = random.Random(values['seed'])
@@ -84,6 +87,7 @@ class SimNode(Node):
             if len(pose) != 3:
                 raise StartupError(f'sim: {name}.initial_pose = {list(pose)} must be [x, y, theta]')
             self.robots.append(Robot(name, [float(c) for c in pose]))
+        self.by_name = {r.name: r for r in self.robots}
         qos = QoSProfile(depth=50)
         for r in self.robots:
             r.pub = self.create_publisher(Odometry, f'/{r.name}/odom', qos)
@@ -92,117 +96,153 @@ class SimNode(Node):
         self.clock_pub = (self.create_publisher(Clock, '/clock', 10)
                           if values['publish_clock'] else None)
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
-        self.acks = {}           # delay buffer -> newest acknowledged clock stamp [s]
-        self.ack_sub = (self.create_subscription(Header, '/clock_ack', self.on_ack, 50)
-                        if self.lockstep and self.clock_pub is not None else None)
-        # 'idle': before the start; 'acks': clock out, waiting for acks; 'odom': odometry out
+        self.answers = AnswerTracker([])
+        observers = [o for o in values['observers'] if o]
+        self.observers = ObserverWindow(observers, step_ns(values['observer_window'], self.ts))
+        if observers and self.lockstep:
+            self.create_subscription(Header, OBSERVED_TOPIC, self.on_observed, 50)
+        # 'idle': before the start; 'wait': step k is out, waiting for the answers
         self.phase = 'idle'
         self.clock = Clock()
         self.t = 0.0
         self.k = 0
         self.waiting_since = None
         self.wall0 = None
-        self.counts = {'steps': 0, 'lockstep_timeouts': 0, 'ack_timeouts': 0, 'clock_resends': 0,
-                       'odom_resends': 0,
-                       'stale_stops': 0, 'commands': 0, 'commands_old': 0}
-        self.clock_sent = 0.0
+        self.counts = {'steps': 0, 'lockstep_timeouts': 0, 'dropped_robots': 0,
+                       'odom_resends': 0, 'stale_stops': 0, 'commands': 0, 'commands_old': 0,
+                       'commands_after_end': 0, 'observer_waits': 0}
+        self.resent = 0.0
         refuse_live_changes(self, 'sim')
         self.create_timer(0.05, self.poll)
         if self.rate > 0.0:
             self.create_timer(self.ts / self.rate, self.tick)
+        names = [r.name for r in self.robots]
         self.get_logger().info(
-            f'{len(self.robots)} robots, ts {self.ts} s, '
+            f'{len(self.robots)} robots {names}, ts {self.ts} s, '
             + (f'lockstep, rate {"max" if self.rate == 0 else self.rate}x' if self.lockstep
                else f'free-running at {self.rate}x'))
 
     # -- commands ------------------------------------------------------------
     def on_cmd(self, r, msg):
-        t = stamp_to_sec(msg.header.stamp)
+        if self.finished() and msg.header.frame_id == WATCHDOG:
+            self.counts['commands_after_end'] += 1    # watchdog stops once odometry ended
+            return
         self.counts['commands'] += 1
-        if r.cmd_t is not None and t < r.cmd_t:
+        if self.lockstep:
+            if self.answers.on_command(r.name, stamp_ns(msg.header.stamp), msg.header.frame_id,
+                                       None):
+                r.cmd_t = stamp_to_sec(msg.header.stamp)
+                r.v, r.omega = msg.twist.linear.x, msg.twist.angular.z
+                r.timeouts = 0
+                if self.phase == 'wait' and self.rate == 0.0 and self.answers.complete():
+                    self.advance()
+            return
+        t = stamp_to_sec(msg.header.stamp)
+        if msg.header.frame_id != WATCHDOG and r.cmd_t is not None and t < r.cmd_t:
             self.counts['commands_old'] += 1
             return
-        r.cmd_t = t
+        # free-running: a watchdog stop applies at once (robots first)
+        r.cmd_t = max(t, r.cmd_t or t)
         r.v = msg.twist.linear.x
         r.omega = msg.twist.angular.z
-        r.answered = max(r.answered, t)
-        if self.lockstep and self.phase == 'odom' and self.rate == 0.0 and self.all_answered():
-            self.advance()
 
-    def on_ack(self, msg):
-        self.acks[msg.frame_id] = max(self.acks.get(msg.frame_id, -1.0), stamp_to_sec(msg.stamp))
-        if self.phase == 'acks' and self.all_acked():
-            self.publish_odom()
-
-    def all_acked(self):
-        n = sum(1 for t in self.acks.values() if t >= self.t - 1e-9)
-        return n >= self.ack_sub.get_publisher_count()
-
-    def controlled(self):
-        return [r for r in self.robots if r.sub.get_publisher_count() > 0]
-
-    def all_answered(self):
-        return all(r.answered >= self.t - 1e-9 for r in self.controlled())
+    def on_observed(self, msg):
+        self.observers.on_progress(msg.frame_id, stamp_ns(msg.stamp))
+        if self.phase == 'observers' and not self.observers.lagging(step_ns(self.k, self.ts)):
+            self.publish()
 
     # -- stepping ------------------------------------------------------------
     def poll(self):
         """Start once discovery is complete; enforce the lockstep timeout."""
         if self.phase == 'idle':
-            missing = [r.name for r, n in zip(self.robots, self.expect)
-                       if r.pub.get_subscription_count() < max(n, 1)
-                       or r.sub.get_publisher_count() == 0]
-            if self.ack_sub is not None and \
-                    self.ack_sub.get_publisher_count() < self.expect_acks:
-                missing.append(f'{self.expect_acks} /clock_ack publishers')
-            waited = time.monotonic() - self.created
-            if missing and waited < self.start_timeout:
-                return
-            if missing:
-                self.get_logger().warning(f'starting without full discovery of {missing} '
-                                          f'after {waited:.1f} s')
-            self.wall0 = time.monotonic()
-            self.get_logger().info('starting the clock')
-            self.publish()
+            self.try_start()
             return
-        if self.phase == 'odom' and self.duration and self.t >= self.duration - 1e-9:
-            return                 # finished: the last odometry is out, nothing to wait for
-        if self.phase == 'acks' and time.monotonic() - self.clock_sent > 0.1:
-            # a buffer whose /clock subscription matched after the tick went out (volatile
-            # topic) never saw it: send the same tick again; releasing twice is harmless
-            self.counts['clock_resends'] += 1
-            self.clock_sent = time.monotonic()
-            self.clock_pub.publish(self.clock)
-        if self.phase == 'acks' and time.monotonic() - self.waiting_since > self.lock_timeout:
-            late = [n for n, t in self.acks.items() if t < self.t - 1e-9]
-            self.counts['ack_timeouts'] += 1
-            self.get_logger().warning(f't = {self.t:.1f} s: no /clock_ack from '
-                                      f'{late or "a delay buffer"} within {self.lock_timeout} s; '
-                                      'publishing the odometry anyway')
-            self.publish_odom()
+        if not self.lockstep or self.finished():
             return
-        if self.lockstep and self.phase == 'odom' and self.k == 0 and \
-                time.monotonic() - self.clock_sent > 0.25:
+        now = time.monotonic()
+        if self.k == 0 and now - self.resent > 0.25:
             # the first odometry can reach a reader that matched just after it went out
-            # (volatile topic): send it again to the robots that have not answered it
-            self.clock_sent = time.monotonic()
-            for r in self.controlled():
-                if r.answered < self.t - 1e-9:
-                    self.counts['odom_resends'] += 1
-                    r.pub.publish(r.odom)
-        if self.lockstep and self.phase == 'odom' and \
-                time.monotonic() - self.waiting_since > self.lock_timeout:
-            late = [r.name for r in self.controlled() if r.answered < self.t - 1e-9]
-            self.counts['lockstep_timeouts'] += 1
-            self.get_logger().warning(f't = {self.t:.1f} s: no answer from {late} within '
-                                      f'{self.lock_timeout} s; stepping anyway')
-            self.advance(force=True)
+            # (volatile topic): send it again to the robots that have not answered it;
+            # every receiver drops repeated stamps (and counts them)
+            self.resent = now
+            for name in self.answers.missing():
+                self.counts['odom_resends'] += 1
+                self.by_name[name].pub.publish(self.by_name[name].odom)
+        limit = self.start_timeout if self.k == 0 else self.lock_timeout
+        if now - self.waiting_since <= limit:
+            return
+        if self.phase == 'observers':
+            late = self.observers.lagging(step_ns(self.k, self.ts))
+            text = (f'lockstep step {self.k} (t = {self.t:.3f} s): observers {late} more than '
+                    f'the window behind for {limit} s')
+            self.get_logger().error(text)
+            raise NodeExit(text + '; a lockstep timeout is an error (docs/lockstep.md)', 3)
+        self.on_timeout(limit)
+
+    def on_timeout(self, limit):
+        missing = self.answers.missing()
+        self.counts['lockstep_timeouts'] += 1
+        who = ', '.join(f'{name} ({self.controllers_of(name)})' for name in missing)
+        text = (f'lockstep step {self.k} (t = {self.t:.3f} s): no answer within {limit} s '
+                f'from {who}')
+        for name in missing:
+            r = self.by_name[name]
+            r.timeouts += 1
+            if self.drop_after and r.timeouts >= self.drop_after:
+                self.answers.drop(name)
+                self.counts['dropped_robots'] += 1
+                self.get_logger().error(f'{text}: dropping {name} from the lockstep after '
+                                        f'{r.timeouts} timeouts (lockstep_drop_after)')
+        if self.answers.complete():
+            self.advance()
+            return
+        if self.drop_after:
+            self.waiting_since = time.monotonic()
+            self.get_logger().warning(f'{text}; waiting again (timeout '
+                                      f'{self.answers.missing()[0]} '
+                                      f'{self.by_name[self.answers.missing()[0]].timeouts} of '
+                                      f'{self.drop_after})')
+            return
+        self.get_logger().error(text)
+        raise NodeExit(text + '; a lockstep timeout is an error (docs/lockstep.md)', 3)
+
+    def controllers_of(self, name):
+        infos = self.get_publishers_info_by_topic(f'/{name}/cmd_vel')
+        nodes = sorted({(i.node_namespace.rstrip('/') + '/' + i.node_name) for i in infos})
+        return 'published by ' + ', '.join(nodes) if nodes else 'no cmd_vel publisher'
+
+    def try_start(self):
+        missing = [r.name for r, n in zip(self.robots, self.expect)
+                   if r.pub.get_subscription_count() < max(n, 1)
+                   or r.sub.get_publisher_count() == 0]
+        waited = time.monotonic() - self.created
+        if missing and waited < self.start_timeout:
+            if int(waited / 5.0) != int((waited - 0.05) / 5.0):
+                self.get_logger().info(
+                    f'waiting for {missing}: each robot needs a cmd_vel publisher and its '
+                    'odom subscribers (' + ', '.join(
+                        f'{r.name} {r.pub.get_subscription_count()}/{max(n, 1)}'
+                        for r, n in zip(self.robots, self.expect)) + ')')
+            return
+        if missing:
+            self.get_logger().warning(f'starting without full discovery of {missing} '
+                                      f'after {waited:.1f} s')
+        controlled = [r.name for r in self.robots if r.sub.get_publisher_count() > 0]
+        self.answers.start(step_ns(0, self.ts), controlled)
+        self.wall0 = time.monotonic()
+        self.get_logger().info(f'starting the clock; lockstep answers from {controlled}'
+                               if self.lockstep else 'starting the clock')
+        self.publish()
+
+    def finished(self):
+        return bool(self.duration) and self.t >= self.duration - 1e-9
 
     def tick(self):
-        if self.phase == 'odom' and (not self.lockstep or self.all_answered()):
+        if self.phase == 'wait' and (not self.lockstep or self.answers.complete()):
             self.advance()
 
-    def advance(self, force=False):
-        if self.duration and self.t >= self.duration - 1e-9:
+    def advance(self):
+        if self.finished():
             return
         lim = self.limits
         for r in self.robots:
@@ -222,22 +262,22 @@ class SimNode(Node):
         self.k += 1
         self.t = self.k * self.ts
         self.counts['steps'] += 1
+        self.answers.start(step_ns(self.k, self.ts))
+        if self.lockstep and self.observers.lagging(step_ns(self.k, self.ts)):
+            # an observer (monitor, recorder) is a window behind: let it catch up so that
+            # no queue overflows (docs/lockstep.md)
+            self.phase = 'observers'
+            self.counts['observer_waits'] += 1
+            self.waiting_since = time.monotonic()
+            return
         self.publish()
 
     def publish(self):
-        """Step ``k``: ``/clock``, then (after the delay buffers' acks) the odometry."""
+        """Step ``k``: ``/clock``, then every robot's odometry stamped ``t_k``."""
+        self.phase = 'wait'
         if self.clock_pub is not None:
             sec_to_stamp(self.t, self.clock.clock)
             self.clock_pub.publish(self.clock)
-        self.waiting_since = self.clock_sent = time.monotonic()
-        if self.ack_sub is not None and self.ack_sub.get_publisher_count() > 0 \
-                and not self.all_acked():
-            self.phase = 'acks'
-            return
-        self.publish_odom()
-
-    def publish_odom(self):
-        self.phase = 'odom'
         sxy, sth = self.noise
         for r in self.robots:
             s = r.state._replace(t=self.t)
@@ -245,18 +285,25 @@ class SimNode(Node):
                 g = self.rng.gauss
                 s = s._replace(x=s.x + g(0.0, sxy), y=s.y + g(0.0, sxy), theta=s.theta + g(0.0, sth))
             r.pub.publish(state_to_odom(s, r.odom))
-        self.waiting_since = time.monotonic()
+        self.waiting_since = self.resent = time.monotonic()
         if self.k % max(1, int(round(1.0 / self.ts))) == 0:
             wall = time.monotonic() - self.wall0
-            values = dict(self.counts, t=self.t, real_time_factor=self.t / wall if wall else 0.0)
+            values = dict(self.counts, **self.answers.counts, t=self.t,
+                          real_time_factor=self.t / wall if wall else 0.0)
             self.diag_pub.publish(diag_array(self.t, [diag_status(
                 'sim', DiagnosticStatus.OK, 'running', values)]))
-        if self.duration and self.t >= self.duration - 1e-9:
+        if self.finished():
             self.get_logger().info(f'duration {self.duration} s reached after '
                                    f'{time.monotonic() - self.wall0:.1f} s wall time')
 
     def close(self):
-        self.get_logger().info('counts: ' + ', '.join(f'{k}={v}' for k, v in self.counts.items()))
+        counts = dict(self.counts, **self.answers.counts)
+        self.get_logger().info('counts: ' + ', '.join(f'{k}={v}' for k, v in counts.items()))
+
+
+def compose(argv):
+    """The node for ``merlin compose``, with its own arguments ``argv``."""
+    return [SimNode(**node_options(argv))]
 
 
 def main(args=None):

@@ -100,7 +100,7 @@ def psi(a, d):
     ``a`` the same holds (see the module docstring).
     """
     a = np.asarray(a)
-    return d * a - a * np.exp(a)  # Definition 3.1
+    return a * ((d - 1.0) - np.expm1(a))  # Definition 3.1: d a - a e^a, exact near a = 0, d = 1
 
 
 def _dpsi(z, d):
@@ -436,9 +436,16 @@ def _lemma_b(L):
     """Smallest ``b > 0`` with ``-L (1 - cos b) = b sin b`` (3.35), ``b`` not in ``2 pi Z``.
 
     With ``t = b/2`` it reads ``tan t = 2 t / |L|``; the first solution lies
-    in ``(0, pi/2)`` if ``|L| < 2``, else in ``(pi, 3 pi / 2)``.
+    in ``(0, pi/2)`` if ``|L| < 2``, else in ``(pi, 3 pi / 2)``.  For
+    ``|L| -> 0`` (``d -> -1``) it tends to ``pi/2`` as ``pi/2 - u`` with
+    ``u ~ |L|/pi``: there it is solved for ``u`` (``cos u = c (pi/2 - u) sin u``),
+    which a bracket in ``t`` cannot resolve once ``u < 1e-12``.
     """
     c = 2.0 / abs(L)
+    if c > 1e6:
+        u = optimize.brentq(lambda u: math.cos(u) - c * (0.5 * math.pi - u) * math.sin(u),
+                            0.0, 0.5, xtol=1e-300, rtol=4.0 * np.finfo(float).eps)
+        return math.pi - 2.0 * u
     lo, hi = (1e-9, math.pi / 2 - 1e-12) if c > 1.0 else (math.pi + 1e-12, 1.5 * math.pi - 1e-12)
     t = optimize.brentq(lambda t: math.sin(t) - c * t * math.cos(t), lo, hi, xtol=1e-15)
     return 2.0 * t

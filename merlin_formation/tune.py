@@ -4,6 +4,9 @@
     merlin tune --delay 0.8 --k 1.2 --d -0.135      # check given gains
     merlin tune --internal --v-leader 0.5 --beta-leader 0.087 --rho-d 1.5 \\
         --alpha-d 0.52 --wheelbase 0.25 --delay 0.8  # internal dynamics, Thm 3.6
+    merlin tune --delay 0.8 --closed-loop [--k K --d D]  # measured decay of the formation
+    merlin tune --delay 0.8 --closed-loop --model linear --k K --d D  # ... of (3.20) itself
+    merlin tune --delay 0.8 --optimize closed-loop   # gains with the fastest measured decay
 
 On a ROS install the same program is ``ros2 run merlin tune ...``.  Every
 call takes ``--json`` (one JSON object on stdout) and ``--plot DIR`` (PNG
@@ -17,6 +20,7 @@ import math
 import os
 import sys
 
+from merlin_formation import closed_loop as CL
 from merlin_formation import gains
 from merlin_formation import stability as S
 
@@ -47,7 +51,9 @@ def build_parser():
     p = _Parser(prog=PROG, description='Delay-stability analysis and gain design for the '
                 'delay-compensated formation controller (dissertation Sections 3.4-3.6).',
                 epilog='Without --k: recommended P and PD gains for the delay bound. With --k '
-                '[--d]: a check of those gains. With --internal: the internal dynamics (Thm 3.6).')
+                '[--d]: a check of those gains. With --internal: the internal dynamics (Thm 3.6). '
+                'With --closed-loop: the decay the formation really shows (nonlinear offline '
+                'simulator). With --optimize closed-loop: the gains that decay fastest there.')
     p.add_argument('--delay', type=float, required=True, metavar='T',
                    help='delay bound T [s] (> 0 for recommendations, >= 0 otherwise)')
     p.add_argument('--k', type=float, metavar='K', help='proportional gain k [1/s] to check')
@@ -62,6 +68,39 @@ def build_parser():
     p.add_argument('--alpha-d', type=float, metavar='A',
                    help='desired bearing alpha_d [rad], |alpha_d| < pi/2')
     p.add_argument('--wheelbase', type=float, metavar='L', help='wheelbase l [m], > 0')
+    cl = p.add_argument_group('closed loop (the formation simulated, not (3.20))')
+    cl.add_argument('--closed-loop', action='store_true',
+                    help='measure the decay rate of the gains (default: Thm 3.5 for --delay) in '
+                    'the nonlinear offline simulator, beside the linear prediction')
+    cl.add_argument('--optimize', choices=('closed-loop',),
+                    help='search the gains with the fastest measured decay, inside (3.23) for '
+                    'every delay up to --delay')
+    cl.add_argument('--model', choices=('nonlinear', 'linear'), default='nonlinear',
+                    help='nonlinear: the formation (follower code, delay line, (2.20)); '
+                    'linear: (3.20) integrated directly (a check of the method)')
+    cl.add_argument('--path', metavar='straight|circle|FILE', default='circle',
+                    help="leader path and formation: 'circle' (v_formation's first link, "
+                    "alpha_d = pi/4), 'straight' (alpha_d = 0) or a scenario file (its first "
+                    'link); --rho-d/--alpha-d override (default circle)')
+    cl.add_argument('--ts', type=float, metavar='TS',
+                    help='sampling period Ts [s], 0.001 <= Ts <= 1 (default: the scenario\'s, 0.1)')
+    cl.add_argument('--delay-min', type=float, metavar='S',
+                    help='delay profile: delays drawn uniformly in [S, --delay] and held '
+                    '--hold-time (default: the constant --delay)')
+    cl.add_argument('--hold-time', type=float, default=2.0, metavar='H',
+                    help='how long each drawn delay is held [s] (default 2)')
+    cl.add_argument('--loss', type=float, default=0.0, metavar='P',
+                    help='probability of losing a leader message, 0 <= P < 1 (default 0)')
+    cl.add_argument('--seed', type=int, default=0, metavar='N',
+                    help='seed of the delay and loss draws (default 0)')
+    cl.add_argument('--initial-error', type=float, default=CL.E0, metavar='E',
+                    help=f'initial error in rho [m] (default {CL.E0})')
+    cl.add_argument('--fit-start', type=float, default=CL.FIT_START, metavar='T0',
+                    help=f'fit window start [s] (default {CL.FIT_START:g})')
+    cl.add_argument('--fit-end', type=float, default=CL.FIT_END, metavar='T1',
+                    help=f'fit window end = run length [s] (default {CL.FIT_END:g})')
+    cl.add_argument('--grid', type=int, default=9, metavar='N',
+                    help='--optimize: N x N coarse grid in (d, kT), 2 <= N <= 41 (default 9)')
     p.add_argument('--json', action='store_true', help='print one JSON object')
     p.add_argument('--plot', metavar='DIR', help='write PNG figures (Figs. 3.7-3.10, or 3.11 '
                    'with --internal) into DIR')
@@ -169,18 +208,146 @@ def internal(v_leader, beta_leader, rho_d, alpha_d, wheelbase, T):
         'rightmost_root': _up(best.rightmost_root) if best else None}
 
 
+def _profile(v, T, ts):
+    """The delay profile's :class:`DelayConfig` and its JSON description."""
+    dly = CL.delay_profile(T, ts, v['delay_min'], v['hold_time'], v['loss'], v['seed'])
+    desc = {'kind': 'constant' if dly.delay_min == dly.delay_max else 'piecewise_constant',
+            'delay_min': dly.delay_min, 'delay_max': dly.delay_max,
+            'effective_max': dly.effective_max, 'hold_time': dly.hold_time,
+            'loss': dly.loss, 'seed': dly.seed}
+    return dly, desc
+
+
+def closed_loop(v, T):
+    """``--closed-loop``: measured decay of ``(k, d)`` beside the rightmost root of (3.21)."""
+    k, d = v['k'], v['d']
+    common = {'mode': 'closed_loop', 'model': v['model'], 'gains_from': v['gains_from'],
+              'initial_error': v['e0']}
+    if v['model'] == 'linear':
+        rep = CL.measure(None, k, d, T, model='linear', e0=v['e0'], t0=v['t0'], t1=v['t1'])
+        common.update(path=None, ts=None, delay_profile={'kind': 'constant', 'delay_min': T,
+                                                         'delay_max': T})
+    else:
+        link = v['link']
+        dly, desc = _profile(v, T, link.ts)
+        rep = CL.measure(link, k, d, T, delay=dly if T > 0.0 else None, e0=v['e0'],
+                         t0=v['t0'], t1=v['t1'])
+        common.update(path=link.name, rho_d=link.rho_d, alpha_d=link.alpha_d, ts=link.ts,
+                      delay_profile=desc)
+    rep = dict(rep, **common)
+    rep['rightmost_root'] = _up(rep['rightmost_root'])
+    rep['stable'] = rep['settles']
+    return rep
+
+
+def optimize(v, T):
+    """``--optimize closed-loop``: the gains with the fastest measured decay, beside Thm 3.5."""
+    link = v['link']
+    dly, desc = _profile(v, T, link.ts)
+    res = CL.optimize(link, T, grid=v['grid'], delay=dly, e0=v['e0'], t0=v['t0'], t1=v['t1'])
+    opt = res['optimum']
+    smaller = []
+    for frac in (0.25, 0.5, 0.75):
+        tau = frac * T
+        dl = CL.delay_profile(tau, link.ts, None, v['hold_time'], v['loss'], v['seed'])
+        m = CL.measure(link, opt['k'], opt['d'], tau, delay=dl, e0=v['e0'], t0=v['t0'],
+                       t1=v['t1'], mode='pd')
+        smaller.append({'delay': tau, 'effective_delay': dl.effective_max,
+                        'decay_closed_loop': m['decay_closed_loop'], 'settles': m['settles'],
+                        'decay_linear': m['decay_linear']})
+    for key in ('optimum', 'thm_3_5', 'thm_3_4'):
+        res[key]['rightmost_root'] = _up(res[key]['rightmost_root'])
+    d35 = res['thm_3_5']['decay_closed_loop']
+    res.update(mode='optimize', objective='closed-loop', delay=T, path=link.name,
+               rho_d=link.rho_d, alpha_d=link.alpha_d, ts=link.ts, delay_profile=desc,
+               initial_error=v['e0'], optimum_at_smaller_delays=smaller,
+               speedup_over_thm_3_5=(opt['decay_closed_loop'] / d35
+                                     if opt['decay_closed_loop'] is not None and d35 else None),
+               stable=bool(opt['settles']))
+    return res
+
+
 # --------------------------------------------------------------------------
 # text output
 # --------------------------------------------------------------------------
+
+def _rate(x):
+    return 'does not settle' if x is None else f'{x:.4g} 1/s'
+
+
+def _closed_loop_lines(r):
+    z = r['rightmost_root']
+    src = {'given': 'given', 'thm_3_5': f"Thm 3.5 for T = {r['delay']:g} s"}[r['gains_from']]
+    out = [f"Closed-loop decay, k = {r['k']:.6g} 1/s, d = {r['d']:.6g} ({src}), "
+           f"delay bound T = {r['delay']:g} s"]
+    if r['model'] == 'linear':
+        out.append(f"  model: (3.20) integrated directly (method of steps), e = "
+                   f"{r['initial_error']:g} on [-T, 0]")
+    else:
+        p = r['delay_profile']
+        prof = (f"constant {p['effective_max']:g} s" if p['kind'] == 'constant' else
+                f"{p['delay_min']:g}-{p['delay_max']:g} s held {p['hold_time']:g} s")
+        if p['loss']:
+            prof += f", loss {p['loss']:g}"
+        out.append(f"  formation: {r['path']}, rho_d {r['rho_d']:g} m, alpha_d "
+                   f"{r['alpha_d']:.6g} rad, Ts {r['ts']:g} s, delay {prof}, initial error "
+                   f"{r['initial_error']:g} m in rho")
+    out.append(f"  linear (3.20): rightmost root {z.real:.6g}{z.imag:+.6g}j 1/s -> decay "
+               f"{r['decay_linear']:.6g} 1/s")
+    f = r['fit']
+    out.append(f"  measured: {_rate(r['decay_closed_loop'])} (slope of log|e_rho| over "
+               f"{f['window'][0]:g}-{f['window'][1]:g} s, {f['method']}, {f['points']} points"
+               + (f", fitted {f['rate']:.4g} 1/s" if r['decay_closed_loop'] is None and
+                  f['rate'] is not None and math.isfinite(f['rate']) else '') + ')')
+    if r['ratio'] is not None:
+        out.append(f"  ratio measured/linear: {r['ratio']:.4g}")
+    amp = r['oscillation_amplitude']
+    amp_s = 'unbounded' if amp is None or not math.isfinite(amp) else f'{amp:.3g} m'
+    out.append(f"  settles: {'yes' if r['settles'] else 'NO'}; max |e_rho| over the last "
+               f"{CL.TAIL:g} s: {amp_s}; saturated steps: {r['saturated_steps']}"
+               + (f"; stopped steps: {r['stopped_steps']}" if r['stopped_steps'] else ''))
+    return out
+
+
+def _opt_line(name, r):
+    return (f"  {name}: k = {r['k']:.6g} 1/s, d = {r['d']:.6g}, kT = {r['kT']:.4g} "
+            f"(bound {r['kT_bound']:.4g}, margin {r['margin']:.1%}): measured "
+            f"{_rate(r['decay_closed_loop'])}, linear {r['decay_linear']:.4g} 1/s")
+
+
+def _optimize_lines(r):
+    p = r['delay_profile']
+    prof = (f"constant {p['effective_max']:g} s" if p['kind'] == 'constant' else
+            f"{p['delay_min']:g}-{p['delay_max']:g} s")
+    out = [f"Gains with the fastest measured decay for delays up to T = {r['delay']:g} s",
+           f"  formation: {r['path']}, Ts {r['ts']:g} s, delay {prof}; {r['evaluations']} runs "
+           f"({r['grid']} x {r['grid']} grid in (d, kT), {r['rounds']} refinements), kT kept "
+           f"{r['margin']:.0%} inside (3.23)",
+           _opt_line('optimum', r['optimum']), _opt_line('Thm 3.5', r['thm_3_5']),
+           _opt_line('Thm 3.4', r['thm_3_4'])]
+    if r['speedup_over_thm_3_5'] is not None:
+        out.append(f"  the optimum decays {r['speedup_over_thm_3_5']:.3g} times as fast as "
+                   "the Thm 3.5 gains in the formation")
+    out.append('  optimum at smaller delays: ' + ', '.join(
+        f"{s['effective_delay']:g} s: {_rate(s['decay_closed_loop'])}"
+        for s in r['optimum_at_smaller_delays']))
+    return out
+
 
 def _fmt_root(z):
     return f'{z.real:.6g}{z.imag:+.6g}j 1/s'
 
 
+def _fmt_d(d):
+    """``d`` with 6 digits, or all of them where 6 would print the excluded ``|d| = 1``."""
+    text = f'{d:.6g}'
+    return repr(d) if abs(float(text)) >= 1.0 > abs(d) else text
+
+
 def _gain_lines(r):
     z = r['rightmost_root']
     bound = 'pi/2' if r['equation'] == '3.15' else 'r sin(r)'
-    lines = [f"  k = {r['k']:.6g} 1/s, d = {r['d']:.6g}:  kT = {r['kT']:.6g}, bound {bound} = "
+    lines = [f"  k = {r['k']:.6g} 1/s, d = {_fmt_d(r['d'])}:  kT = {r['kT']:.6g}, bound {bound} = "
              f"{r['kT_bound']:.6g} (Eq. {r['equation']})"]
     if r['k'] <= 0.0:
         lines.append('  NOT stable: k <= 0 (Thm 3.2 needs k > 0)')
@@ -199,7 +366,8 @@ def _gain_lines(r):
                      f"{'oscillatory' if r['oscillatory'] else 'not oscillatory'}")
     v = r['verification']
     if v is not None:
-        lines.append(f"  verified: residual {v['residual']:.1e}, {v['roots_right_of_supremum']} roots "
+        lines.append(f"  {'verified' if v['ok'] else 'NOT verified'}: residual {v['residual']:.1e}, "
+                     f"{v['roots_right_of_supremum']} roots "
                      f"right of Re s = {z.real + v['line_offset']:.6g} (argument principle)")
     if 'warning' in r:
         lines.append('  warning: ' + r['warning'])
@@ -208,6 +376,10 @@ def _gain_lines(r):
 
 def format_text(rep):
     """Human-readable report."""
+    if rep['mode'] == 'closed_loop':
+        return '\n'.join(_closed_loop_lines(rep))
+    if rep['mode'] == 'optimize':
+        return '\n'.join(_optimize_lines(rep))
     if rep['mode'] == 'recommend':
         T = rep['delay']
         out = [f'Gains for delays up to T = {T:g} s']
@@ -216,9 +388,11 @@ def format_text(rep):
         out.append(f"PD-type (Thm 3.5): k = 4e^-2/T, d = -e^-2, lambda0 = -2/T = "
                    f"{rep['pd']['lambda0']:.6g} 1/s")
         out += _gain_lines(rep['pd'])
-        out.append('Recommended: the PD gains (twice the decay rate of the P gains). Both optima '
-                   'sit on a multiple root: a delay above T moves the roots right quickly; '
-                   'check the gains with --k/--d for the real delay bound.')
+        out.append('Recommended: the PD gains (for the linear loop (3.20) twice the decay rate '
+                   'of the P gains; the formation itself decays slower, measure it with '
+                   '--closed-loop). Both optima sit on a multiple root: a delay above T moves '
+                   'the roots right quickly; check the gains with --k/--d for the real delay '
+                   'bound.')
         return '\n'.join(out)
     if rep['mode'] == 'check':
         out = [f"Check for delays up to T = {rep['delay']:g} s"] + _gain_lines(rep)
@@ -266,6 +440,11 @@ def _validate(ns):
     T = _finite('--delay', ns.delay)
     if T < 0.0:
         raise UsageError(f'--delay must be >= 0 s, got {T}')
+    if ns.closed_loop or ns.optimize:
+        return _validate_closed_loop(ns, T)
+    for name, default in _CL_DEFAULTS.items():
+        if getattr(ns, name) != default:
+            raise UsageError(f'{_opt(name)} needs --closed-loop or --optimize closed-loop')
     internal_opts = ('v_leader', 'beta_leader', 'rho_d', 'alpha_d', 'wheelbase')
     if ns.internal:
         if ns.k is not None or ns.d is not None:
@@ -281,7 +460,8 @@ def _validate(ns):
         return 'internal', vals, T
     used = [n for n in internal_opts if getattr(ns, n) is not None]
     if used:
-        raise UsageError(f'{_opt(used[0])} needs --internal')
+        also = ' (or --closed-loop / --optimize closed-loop)' if used[0] in ('rho_d', 'alpha_d') else ''
+        raise UsageError(f'{_opt(used[0])} needs --internal{also}')
     if ns.k is None:
         if ns.d is not None:
             raise UsageError('--d needs --k')
@@ -293,6 +473,96 @@ def _validate(ns):
     if not -1.0 < d < 1.0:
         raise UsageError(f'--d must satisfy -1 < d < 1 (Eq. 3.23), got {d}')
     return 'check', {'k': k, 'd': d}, T
+
+
+_CL_DEFAULTS = {'model': 'nonlinear', 'path': 'circle', 'ts': None, 'delay_min': None,
+                'hold_time': 2.0, 'loss': 0.0, 'seed': 0, 'initial_error': CL.E0,
+                'fit_start': CL.FIT_START, 'fit_end': CL.FIT_END, 'grid': 9}
+_NONLINEAR_ONLY = ('path', 'ts', 'delay_min', 'hold_time', 'loss', 'seed')
+
+
+def _validate_closed_loop(ns, T):
+    """``--closed-loop`` / ``--optimize closed-loop``: options, bounds, the link."""
+    what = '--optimize closed-loop' if ns.optimize else '--closed-loop'
+    if ns.closed_loop and ns.optimize:
+        raise UsageError('--closed-loop and --optimize are exclusive (--optimize measures '
+                         'every candidate in closed loop)')
+    for bad in ('internal', 'plot'):
+        if getattr(ns, bad):
+            raise UsageError(f'{_opt(bad)} is not used with {what}')
+    for n in ('v_leader', 'beta_leader', 'wheelbase'):
+        if getattr(ns, n) is not None:
+            raise UsageError(f'{_opt(n)} needs --internal')
+    if ns.optimize:
+        if ns.k is not None or ns.d is not None:
+            raise UsageError('--k/--d are not used with --optimize (it searches them)')
+        if T == 0.0:
+            raise UsageError('--delay must be > 0 s for --optimize closed-loop')
+        if ns.model == 'linear':
+            raise UsageError('--optimize closed-loop measures the formation: --model linear '
+                             'is not used (for (3.20) the optimum is Thm 3.5)')
+        if not 2 <= ns.grid <= 41:
+            raise UsageError(f'--grid must satisfy 2 <= N <= 41, got {ns.grid}')
+    elif ns.grid != _CL_DEFAULTS['grid']:
+        raise UsageError('--grid needs --optimize closed-loop')
+    if T > 10.0:
+        raise UsageError(f'--delay must be <= 10 s with {what} (the follower\'s delay_max '
+                         f'range), got {T}')
+    if ns.k is None:
+        if ns.d is not None:
+            raise UsageError('--d needs --k')
+        if T == 0.0 and not ns.optimize:
+            raise UsageError('--delay 0 needs --k (the default gains are Thm 3.5 for --delay)')
+        k, d, _ = gains.optimal_pd(T) if T > 0.0 else (None, None, None)
+        src = 'thm_3_5'
+    else:
+        k = _finite('--k', ns.k)
+        d = 0.0 if ns.d is None else _finite('--d', ns.d)
+        src = 'given'
+        if not 0.0 < k <= 100.0:
+            raise UsageError(f'--k must satisfy 0 < k <= 100 1/s with {what}, got {k}')
+        if not -1.0 < d < 1.0:
+            raise UsageError(f'--d must satisfy -1 < d < 1 (Eq. 3.23), got {d}')
+    e0 = _finite('--initial-error', ns.initial_error)
+    t0 = _finite('--fit-start', ns.fit_start)
+    t1 = _finite('--fit-end', ns.fit_end)
+    if e0 == 0.0 or abs(e0) > 10.0:
+        raise UsageError(f'--initial-error must satisfy 0 < |E| <= 10 m, got {e0}')
+    if not 0.0 <= t0:
+        raise UsageError(f'--fit-start must be >= 0 s, got {t0}')
+    if not t0 + 1.0 <= t1 <= 600.0:
+        raise UsageError(f'--fit-end must satisfy --fit-start + 1 = {t0 + 1.0:g} s <= T1 <= '
+                         f'600 s, got {t1}')
+    vals = {'k': k, 'd': d, 'gains_from': src, 'model': ns.model, 'e0': e0, 't0': t0,
+            't1': t1, 'grid': ns.grid, 'delay_min': ns.delay_min, 'hold_time': ns.hold_time,
+            'loss': ns.loss, 'seed': ns.seed, 'link': None}
+    if ns.model == 'linear':
+        for n in _NONLINEAR_ONLY + ('rho_d', 'alpha_d'):
+            if getattr(ns, n) != _CL_DEFAULTS.get(n):
+                raise UsageError(f'{_opt(n)} is not used with --model linear ((3.20) has no '
+                                 'path, sampling or delay profile)')
+        return 'closed_loop', vals, T
+    if ns.ts is not None and not 0.001 <= _finite('--ts', ns.ts) <= 1.0:
+        raise UsageError(f'--ts must satisfy 0.001 <= Ts <= 1 s, got {ns.ts}')
+    if ns.delay_min is not None and not 0.0 <= _finite('--delay-min', ns.delay_min) <= T:
+        raise UsageError(f'--delay-min must satisfy 0 <= S <= --delay = {T:g} s, got {ns.delay_min}')
+    if not 0.0 < _finite('--hold-time', ns.hold_time) <= 1e6:
+        raise UsageError(f'--hold-time must satisfy 0 < H <= 1e6 s, got {ns.hold_time}')
+    if not 0.0 <= _finite('--loss', ns.loss) < 1.0:
+        raise UsageError(f'--loss must satisfy 0 <= P < 1, got {ns.loss}')
+    if not 0 <= ns.seed <= 2 ** 31 - 1:
+        raise UsageError(f'--seed must satisfy 0 <= N <= 2^31 - 1, got {ns.seed}')
+    link = CL.with_overrides(CL.named_link(ns.path, ns.ts),
+                             None if ns.rho_d is None else _finite('--rho-d', ns.rho_d),
+                             None if ns.alpha_d is None else _finite('--alpha-d', ns.alpha_d))
+    if not link.rho_d + min(e0, 0.0) > 0.3 or link.rho_d > 100.0:
+        raise UsageError(f'--rho-d + --initial-error must stay above rho_min = 0.3 m and '
+                         f'rho_d <= 100 m, got rho_d = {link.rho_d}, initial error {e0}')
+    if not abs(link.alpha_d) < math.pi / 2:
+        raise UsageError(f'--alpha-d must satisfy |alpha_d| < pi/2 (the leader ahead, '
+                         f'Sec. 3.3.2), got {link.alpha_d}')
+    vals['link'] = link
+    return ('optimize' if ns.optimize else 'closed_loop'), vals, T
 
 
 def _join_negative_values(argv, parser):
@@ -340,7 +610,11 @@ def main(args=None):
         parser = build_parser()
         ns = parser.parse_args(_join_negative_values(argv, parser))
         mode, vals, T = _validate(ns)
-        if mode == 'recommend':
+        if mode == 'closed_loop':
+            rep = closed_loop(vals, T)
+        elif mode == 'optimize':
+            rep = optimize(vals, T)
+        elif mode == 'recommend':
             rep = recommend(T)
         elif mode == 'check':
             rep = check(vals['k'], vals['d'], T)
@@ -366,7 +640,22 @@ def main(args=None):
         _emit(json.dumps(_clean(rep)))
     else:
         _emit('\n'.join([format_text(rep)] + [f'wrote {f}' for f in rep.get('plots', [])]))
+    failed = unverified(rep)
+    if failed:                                     # the report is printed, but not trusted
+        sys.stderr.write(f'{PROG}: error: numerical failure: the rightmost root of '
+                         f'{", ".join(failed)} is NOT verified (residual or argument-principle '
+                         'count); please report the command line\n')
+        return 3
     return 1 if ns.fail_unstable and not rep['stable'] else 0
+
+
+def unverified(rep):
+    """Names of the gain reports in ``rep`` whose root verification failed (item 17)."""
+    parts = [('p', rep.get('p')), ('pd', rep.get('pd'))] if rep.get('mode') == 'recommend' \
+        else [('the gains', rep)]
+    return [f"{name} (k = {r['k']:.6g}, d = {_fmt_d(r['d'])})" for name, r in parts
+            if isinstance(r, dict) and isinstance(r.get('verification'), dict)
+            and not r['verification'].get('ok', True)]
 
 
 def _emit(text):

@@ -195,10 +195,14 @@ BRIDGE_CASES = [
     ('transport', 'serial', 'pty', "transport = 'pty' is not one of: udp, serial"),
     ('stamp_source', 'receive', 'robot', "stamp_source = 'robot' is not one of"),
     ('heartbeat_rate', 2.0, 1.99, 'heartbeat_rate must be >= 2 Hz'),
+    ('max_clock_offset', 0.001, 0.0009, 'max_clock_offset = 0.0009 outside [0.001, 3600.0] s'),
+    ('max_clock_offset', 3600.0, 3600.1, 'max_clock_offset = 3600.1 outside'),
+    ('rx_buffer', 0, -1, 'rx_buffer = -1 outside [0, 1073741824] B'),
 ]
 EMULATOR_CASES = [
     ('rate', 1000.0, 1000.1, 'rate = 1000.1 outside [0.1, 1000.0] Hz'),
-    ('peer_port', 0, -1, 'peer_port = -1 outside'),
+    ('peer_port', 1, 0, 'peer_port = 0 outside [1, 65535]: set the station'),
+    ('peer_port', 65535, 65536, 'peer_port = 65536 outside'),
     ('transport', 'pty', 'tcp', "transport = 'tcp' is not one of: udp, serial, pty"),
     ('link_timeout', 0.01, 0.009, 'link_timeout = 0.009 outside'),
 ]
@@ -212,6 +216,16 @@ def test_parameter_boundaries(table, check, name, good, bad, message):
     p = defaults(table)
     assert check({**p, name: good}) is None
     assert message in check({**p, name: bad})
+
+
+def test_emulator_answers_a_fixed_port_and_learning_is_opt_in():
+    """Issue 10, item 7: the default is the bridge's port; learning needs peer_port 0."""
+    p = defaults(params.EMULATOR)
+    assert (p['peer_port'], p['learn_peer']) == (params.BRIDGE['bind_port'][0], False)
+    assert params.check_emulator({**p, 'peer_port': 0, 'learn_peer': True}) is None
+    assert 'learn_peer = true needs peer_port = 0' in params.check_emulator(
+        {**p, 'learn_peer': True})
+    assert params.check_emulator({**p, 'transport': 'pty', 'peer_port': 0}) is None
 
 
 def test_every_table_row_is_declarable():
@@ -252,6 +266,7 @@ def test_hil_plan_takes_the_robot_out_of_the_simulator():
     assert '&id' not in yaml_dump(doc, hil)                # rcl refuses YAML aliases
     emu = dict(emulators['merlin2'].parameters)
     assert emu['robot_id'] == 2 and emu['transport'] == 'udp' and emu['bind_port'] == 0
+    assert (emu['peer_port'], emu['learn_peer']) == (0, True)     # the bridge's port is the OS's
     assert (emu['x0'], emu['y0'], emu['theta0']) == scn.initial['merlin2']
     assert emu['rate'] == pytest.approx(10.0)
     assert (emu['wheelbase'], emu['v_max'], emu['beta_max']) == (0.5, 2.0, 0.5)

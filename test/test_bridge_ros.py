@@ -2,7 +2,8 @@
 
 Each test starts its node processes with ``python -m merlin <executable>``
 and always kills them.  The processes and the test's own ROS context use
-domain 40 + the xdist worker index, on localhost.  Nothing waits a fixed
+domain 40 + the xdist worker index (MERLIN_TEST_DOMAIN_BASE + 5 + the index
+when that is set), on localhost.  Nothing waits a fixed
 time: every wait is for a condition (matched endpoints, a frame, a
 message), with a generous upper bound for a loaded CI machine.
 """
@@ -35,7 +36,8 @@ from merlin.ros_util import diag_values, fill_cmd, odom_to_state, stamp_to_sec  
 
 WAIT = 30.0              # [s] upper bound of any one wait (discovery takes ~3 s)
 _WORKER = os.environ.get('PYTEST_XDIST_WORKER', 'gw0')
-DOMAIN = 40 + (int(_WORKER[2:]) if _WORKER[2:].isdigit() else 0)
+_BASE = os.environ.get('MERLIN_TEST_DOMAIN_BASE')
+DOMAIN = (int(_BASE) + 5 if _BASE else 40) + (int(_WORKER[2:]) if _WORKER[2:].isdigit() else 0)
 KEY_HEX = bytes(range(200, 232)).hex()
 KEY = AuthKey(bytes.fromhex(KEY_HEX))
 
@@ -259,13 +261,16 @@ def test_bridge_contract_with_a_fake_robot(ros, procs, peer_factory, tmp_path):
     assert first.v == 0.0 and first.flags == CommandFlags.WATCHDOG
     wait_matched(ros, [bridge], cmd_pub, odom_sub)
 
-    # STATE -> odom
-    stamp_us = to_us(time.time())
+    # STATE -> odom (stamped now: the bridge refuses stamps beyond max_clock_offset)
     omega = 0.4 * math.tan(0.1) / 0.25
-    ros.spin_until(lambda: odoms, 'odom', [bridge], also=every(0.2, lambda: robot.send(
-        robot.tx.pack(StateFrame, stamp_us, 1.5, -2.0, 0.75, 0.4, 0.1, omega, 0))))
+    stamps = []
+
+    def send_state():
+        stamps.append(to_us(time.time()))
+        robot.send(robot.tx.pack(StateFrame, stamps[-1], 1.5, -2.0, 0.75, 0.4, 0.1, omega, 0))
+    ros.spin_until(lambda: odoms, 'odom', [bridge], also=every(0.2, send_state))
     state = odom_to_state(odoms[0])
-    assert state.t == pytest.approx(stamp_us * 1e-6, abs=1e-6)
+    assert min(abs(state.t - s * 1e-6) for s in stamps) < 1e-6
     assert (state.x, state.y, state.theta, state.v) == pytest.approx((1.5, -2.0, 0.75, 0.4))
     assert state.omega == pytest.approx(omega)
     assert odoms[0].header.frame_id == 'odom' and odoms[0].child_frame_id == 'base_link'
@@ -385,20 +390,26 @@ def emulator_endpoint(ros, namespace, procs):
 
 
 def test_emulator_drives_and_stops_on_link_loss(ros, procs, peer_factory):
-    emu = procs('robot_emulator', '/emu', bind_address='127.0.0.1', bind_port=0, robot_id=3,
-                link_timeout=0.3, diagnostics_period=0.2)
-    host, port = emulator_endpoint(ros, '/emu', [emu]).rsplit(':', 1)
     station = peer_factory(3)
+    emu = procs('robot_emulator', '/emu', bind_address='127.0.0.1', bind_port=0, robot_id=3,
+                peer_port=station.port, link_timeout=0.3, diagnostics_period=0.2)
+    host, port = emulator_endpoint(ros, '/emu', [emu]).rsplit(':', 1)
     station.send(station.tx.pack(CommandFrame, to_us(time.time()), 0.5, 0.0), (host, int(port)))
 
     def moving():
         return [f for f in station.of(StateFrame) if f.v == 0.5 and f.flags == 0]
     ros.spin_until(moving, 'STATE frames of a moving robot', [emu])
+    # (the emulator answers the fixed station port from its start: LINK_LOSS before the
+    # first command too)
+    first = moving()[0].seq
+
+    def lost_after_moving():
+        return station.of(StateFrame, lambda f: f.flags & StateFlags.LINK_LOSS
+                          and f.seq > first)
     # the station goes silent: the robot stops by itself and says why
-    ros.spin_until(lambda: station.of(StateFrame, lambda f: f.flags & StateFlags.LINK_LOSS),
-                   'a LINK_LOSS STATE', [emu])
-    states = station.of(StateFrame)
-    lost = [f for f in states if f.flags & StateFlags.LINK_LOSS]
+    ros.spin_until(lost_after_moving, 'a LINK_LOSS STATE', [emu])
+    states = [f for f in station.of(StateFrame) if f.seq >= first]
+    lost = lost_after_moving()
     assert all(f.v == 0.0 for f in lost)
     assert len({f.x for f in lost}) == 1                     # it does not move any more
     assert max(f.x for f in states) == lost[0].x > 0.0
@@ -414,9 +425,10 @@ def test_emulator_drives_and_stops_on_link_loss(ros, procs, peer_factory):
 # -- the chain: cmd_vel -> bridge -> UDP or pty -> emulator -> bridge -> odom -------------------
 
 def start_chain(ros, procs, namespace, transport):
+    learn = {} if transport == 'serial' else dict(peer_port=0, learn_peer=True)
     emu = procs('robot_emulator', namespace, transport='pty' if transport == 'serial' else 'udp',
                 bind_address='127.0.0.1', bind_port=0, robot_id=5, link_timeout=0.5,
-                diagnostics_period=0.2)
+                diagnostics_period=0.2, **learn)
     endpoint = emulator_endpoint(ros, namespace, [emu])
     if transport == 'serial':
         link = dict(transport='serial', serial_device=endpoint, baud=115200)

@@ -87,3 +87,28 @@ def test_echo_gives_up_cleanly_on_an_absent_topic(node_process):
     assert proc.proc.returncode == 2
     assert 'no publisher of /nobody/here within --timeout 0.5 s' in out
     assert 'Traceback' not in out
+
+
+def _diag():
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+    return DiagnosticArray(status=[DiagnosticStatus(
+        level=b'\x02', name='merlin9 formation',
+        values=[KeyValue(key='rho', value='2.0'), KeyValue(key='mode', value='pd')])])
+
+
+def test_level_byte_is_a_number():
+    plain = echo.to_plain(_diag())
+    assert plain['status'][0]['level'] == 2
+    assert 'level: 2\n' in echo.format_message(plain)
+    assert echo.view(_diag(), 'status[0].level') == 2
+
+
+def test_field_is_selected_before_arrays_are_elided():
+    # issue 11: --field status[0].values --no-arr failed with "index [0] out of range"
+    assert echo.view(_diag(), 'status[0].values', no_arr=True) == [
+        {'key': 'rho', 'value': '2.0'}, {'key': 'mode', 'value': 'pd'}]
+    assert echo.view(_diag(), 'status[0]', no_arr=True)['values'] == \
+        '<sequence type: 2 elements>'
+    assert echo.view(_diag(), 'status', no_arr=True)[0]['values'] == \
+        '<sequence type: 2 elements>'
+    assert echo.view(_diag(), None, no_arr=True)['status'] == '<sequence type: 1 elements>'

@@ -1,4 +1,5 @@
-"""MERLIN protocol v1 codec: golden frames, round trips, every refusal reason, framer, replay."""
+"""MERLIN protocol v2 codec: golden frames, round trips, every refusal reason, direction, v1,
+framer, replay window (wrap), receiver bounds, key files."""
 import dataclasses
 import math
 import os
@@ -30,19 +31,33 @@ GOLDEN_FRAMES = {
                               StateFlags.SATURATED), KEY),
     'COMMAND_AUTH': (CommandFrame(7, 43, T0 + 100_000, 0.375, -0.0625,
                                   CommandFlags.CLAMPED), KEY),
+    'HEARTBEAT_ROBOT_AUTH': (HeartbeatFrame(7, 46, T0 + 400_000), KEY),
 }
+#: who sends each golden frame (the direction bit)
+GOLDEN_FROM_ROBOT = {'STATE': True, 'COMMAND': False, 'HEARTBEAT': False, 'ESTOP': False,
+                     'STATE_AUTH': True, 'COMMAND_AUTH': False, 'HEARTBEAT_ROBOT_AUTH': True}
 GOLDEN_HEX = {
+    'STATE': 'a54d02010207002a00000040222018240a06003200000000000000f83f00000000000002c000'
+             '0000000000e83f000000000000e03f000000000000c03f000000000000d03f04009ca4',
+    'COMMAND': 'a54d02020007002b000000e0a82118240a06001200000000000000d83f000000000000b0bf'
+               '0200372a',
+    'HEARTBEAT': 'a54d02030007002c000000802f2318240a06000000528c',
+    'ESTOP': 'a54d02040007002d00000020b62418240a06000100012176',
+    'STATE_AUTH': 'a54d02010307002a00000040222018240a06003200000000000000f83f00000000000002'
+                  'c0000000000000e83f000000000000e03f000000000000c03f000000000000d03f0400'
+                  'e6cff1d68496b616851afb493fde861606e9',
+    'COMMAND_AUTH': 'a54d02020107002b000000e0a82118240a06001200000000000000d83f000000000000'
+                    'b0bf0200bfec03c1f708b173b687261761a1a98abcd0',
+    'HEARTBEAT_ROBOT_AUTH': 'a54d02030307002e000000c03c2618240a0600000039d77e71fbed8369dcde'
+                            '62e6104b87027686',
+}
+#: version 1 frames (the golden frames of protocol v1), decoded without a key only
+V1_HEX = {
     'STATE': 'a54d01010007002a00000040222018240a06003200000000000000f83f00000000000002c000'
              '0000000000e83f000000000000e03f000000000000c03f000000000000d03f04002728',
-    'COMMAND': 'a54d01020007002b000000e0a82118240a06001200000000000000d83f000000000000b0bf'
-               '0200cb26',
-    'HEARTBEAT': 'a54d01030007002c000000802f2318240a0600000052fe',
-    'ESTOP': 'a54d01040007002d00000020b62418240a0600010001f428',
-    'STATE_AUTH': 'a54d01010107002a00000040222018240a06003200000000000000f83f00000000000002'
-                  'c0000000000000e83f000000000000e03f000000000000c03f000000000000d03f0400'
-                  '715599feb30e21de40d1e2b7a3227cb53b4b',
     'COMMAND_AUTH': 'a54d01020107002b000000e0a82118240a06001200000000000000d83f000000000000'
                     'b0bf02000987a64fa3b5ab8e14128ff408be4718bfc6',
+    'HEARTBEAT': 'a54d01030007002c000000802f2318240a0600000052fe',
 }
 
 
@@ -90,13 +105,13 @@ def test_crc_matches_the_bitwise_reference(data):
 @pytest.mark.parametrize('name', GOLDEN_HEX)
 def test_golden_frame_encodes_byte_exactly(name):
     frame, key = GOLDEN_FRAMES[name]
-    assert encode(frame, key).hex() == GOLDEN_HEX[name]
+    assert encode(frame, key, GOLDEN_FROM_ROBOT[name]).hex() == GOLDEN_HEX[name]
 
 
 @pytest.mark.parametrize('name', GOLDEN_HEX)
 def test_golden_frame_decodes_to_its_fields(name):
     frame, key = GOLDEN_FRAMES[name]
-    got = decode(bytes.fromhex(GOLDEN_HEX[name]), key)
+    got = decode(bytes.fromhex(GOLDEN_HEX[name]), key, GOLDEN_FROM_ROBOT[name])
     assert got == frame
     assert type(got) is type(frame)
     assert dataclasses.astuple(got) == dataclasses.astuple(frame)
@@ -114,7 +129,7 @@ def test_state_layout_matches_the_spec_table_field_by_field():
     """Build the golden STATE from the spec's offset table alone, not from the codec."""
     out = bytearray(73)
     out[0:2] = b'\xa5\x4d'
-    out[2], out[3], out[4] = 1, 1, 0
+    out[2], out[3], out[4] = 2, 1, 0x02            # version 2, STATE, FROM_ROBOT
     out[5:7] = (7).to_bytes(2, 'little')
     out[7:11] = (42).to_bytes(4, 'little')
     out[11:19] = T0.to_bytes(8, 'little')
@@ -126,13 +141,18 @@ def test_state_layout_matches_the_spec_table_field_by_field():
     assert bytes(out) == STATE_BYTES
 
 
-def test_tag_is_truncated_hmac_sha256_of_header_and_payload():
+@pytest.mark.parametrize('name,label', [('COMMAND_AUTH', b'MERLIN v2 station->robot'),
+                                        ('HEARTBEAT_ROBOT_AUTH', b'MERLIN v2 robot->station')])
+def test_tag_is_truncated_hmac_sha256_with_the_direction_key(name, label):
+    """tag = HMAC-SHA256(K_dir, header | payload)[:16], K_dir = HMAC-SHA256(key, label)."""
     import hashlib
     import hmac
-    data = bytes.fromhex(GOLDEN_HEX['COMMAND_AUTH'])
-    mac = hmac.new(bytes(range(32)), data[:21 + 18], hashlib.sha256).digest()[:16]
-    assert data[39:55] == mac
-    assert data[4] == 0x01
+    data = bytes.fromhex(GOLDEN_HEX[name])
+    end = len(data) - 2 - 16
+    k_dir = hmac.new(bytes(range(32)), label, hashlib.sha256).digest()
+    assert data[end:end + 16] == hmac.new(k_dir, data[:end], hashlib.sha256).digest()[:16]
+    assert data[end:end + 16] != hmac.new(bytes(range(32)), data[:end],
+                                          hashlib.sha256).digest()[:16]
 
 
 def test_decoded_frames_are_ordinary_frozen_instances():
@@ -146,7 +166,7 @@ def test_decoded_frames_are_ordinary_frozen_instances():
 
 
 def test_sizes():
-    assert (P.HEADER_SIZE, P.MIN_FRAME, P.MAX_FRAME) == (21, 23, 89)
+    assert (P.HEADER_SIZE, P.MIN_FRAME, P.MAX_FRAME, P.VERSION) == (21, 23, 89, 2)
     assert [c.SIZE for c in (StateFrame, CommandFrame, HeartbeatFrame, EstopFrame)] == \
         [73, 41, 23, 24]
 
@@ -169,12 +189,14 @@ frames = st.one_of(
 @given(frames, st.booleans())
 def test_round_trip(frame, keyed):
     key = KEY if keyed else None
-    data = encode(frame, key)
+    from_robot = type(frame).FROM if type(frame).FROM is not None else keyed
+    data = encode(frame, key, from_robot)
     assert len(data) == (type(frame).SIZE_AUTH if keyed else type(frame).SIZE)
-    back = decode(data, key)
+    back = decode(data, key, from_robot)
     assert back == frame
-    assert encode(back, key) == data
+    assert encode(back, key, from_robot) == data
     assert type(frame).parse(data, key) == frame
+    assert P.frame_from_robot(data) is from_robot
 
 
 # -- every refusal reason, with its boundary ------------------------------------------
@@ -193,7 +215,7 @@ def test_bad_sync(index, value):
     assert reason_of(reseal(data)) is Reason.BAD_SYNC
 
 
-@pytest.mark.parametrize('version', [0, 2, 255])
+@pytest.mark.parametrize('version', [0, 3, 255])
 def test_unknown_version(version):
     data = bytearray(STATE_BYTES)
     data[2] = version
@@ -222,7 +244,7 @@ def test_frame_length_must_match_the_header():
     assert reason_of(STATE_BYTES[:-1]) is Reason.BAD_LENGTH
     # the AUTH bit announces 16 more bytes
     data = bytearray(STATE_BYTES)
-    data[4] = 1
+    data[4] |= 1
     assert reason_of(reseal(data), KEY) is Reason.BAD_LENGTH
 
 
@@ -232,10 +254,68 @@ def test_crc_mismatch(bit):
     assert reason_of(flip(STATE_BYTES, bit)) is Reason.BAD_CRC
 
 
-def test_reserved_header_flags_are_refused():
+@pytest.mark.parametrize('hflags', [0x04, 0x80, 0xFE])
+def test_reserved_header_flags_are_refused(hflags):
     data = bytearray(STATE_BYTES)
-    data[4] = 0x02
+    data[4] = hflags | 0x02
     assert reason_of(reseal(data)) is Reason.BAD_VALUE
+    data[4] = 0x02
+    assert decode(reseal(data)) == STATE
+
+
+# -- direction (v2) ----------------------------------------------------------------------------
+
+@pytest.mark.parametrize('name,flip_to', [('STATE', 0x00), ('COMMAND', 0x02)])
+def test_state_comes_from_the_robot_and_command_from_the_station(name, flip_to):
+    data = bytearray(bytes.fromhex(GOLDEN_HEX[name]))
+    data[4] = flip_to
+    assert reason_of(reseal(data)) is Reason.WRONG_DIRECTION
+    with pytest.raises(ProtocolError) as info:
+        GOLDEN_FRAMES[name][0].serialize(from_robot=not GOLDEN_FROM_ROBOT[name])
+    assert info.value.reason is Reason.WRONG_DIRECTION
+
+
+def test_a_reflected_frame_is_refused_before_its_tag_is_checked():
+    """The station's own HEARTBEAT sent back to it: wrong direction (keyed and not)."""
+    station_hb = GOLDEN_FRAMES['HEARTBEAT'][0]
+    for key in (None, KEY):
+        data = station_hb.serialize(key)
+        assert decode(data, key, from_robot=False) == station_hb
+        with pytest.raises(ProtocolError) as info:
+            decode(data, key, from_robot=True)
+        assert info.value.reason is Reason.WRONG_DIRECTION
+    # the direction bit is under the tag: setting it needs the robot's key
+    forged = bytearray(station_hb.serialize(KEY))
+    forged[4] |= 0x02
+    assert reason_of(reseal(forged), KEY) is Reason.BAD_AUTH
+
+
+# -- version 1 ------------------------------------------------------------------------------
+
+def test_v1_frames_decode_without_a_key():
+    assert decode(bytes.fromhex(V1_HEX['STATE'])) == STATE
+    assert decode(bytes.fromhex(V1_HEX['STATE']), from_robot=True) == STATE
+    assert decode(bytes.fromhex(V1_HEX['HEARTBEAT']), from_robot=True) == \
+        GOLDEN_FRAMES['HEARTBEAT'][0]
+    assert encode(STATE, version=1).hex() == V1_HEX['STATE']
+    assert reason_of(bytes.fromhex(V1_HEX['STATE'])[:2] + b'\x01' + STATE_BYTES[3:]) \
+        is Reason.BAD_CRC
+
+
+def test_v1_frames_are_refused_with_a_key_no_downgrade():
+    for name in V1_HEX:
+        with pytest.raises(ProtocolError, match='no downgrade') as info:
+            decode(bytes.fromhex(V1_HEX[name]), KEY)
+        assert info.value.reason is Reason.BAD_VERSION
+    with pytest.raises(ProtocolError) as info:
+        STATE.serialize(KEY, version=1)
+    assert info.value.reason is Reason.BAD_VERSION
+
+
+def test_v1_state_arriving_at_the_robot_is_the_wrong_direction():
+    with pytest.raises(ProtocolError) as info:
+        decode(bytes.fromhex(V1_HEX['STATE']), from_robot=False)
+    assert info.value.reason is Reason.WRONG_DIRECTION
 
 
 def test_authentication_failures():
@@ -382,6 +462,58 @@ def test_sender_restart_is_recognised_by_a_newer_timestamp():
     assert info.value.reason is Reason.REPLAYED
 
 
+# -- sequence wrap (serial number arithmetic, RFC 1982) ------------------------------------
+
+U32 = P.U32_MAX
+
+
+def test_wrap_with_equal_timestamps_is_one_step_ahead():
+    w = ReplayWindow(64)
+    for seq in (U32 - 2, U32 - 1, U32, 0, 1):
+        w.accept(seq, 5000)                         # all stamped alike
+    assert (w.highest, w.restarts) == (1, 0)
+    with pytest.raises(ProtocolError) as info:
+        w.accept(U32, 5000)
+    assert info.value.reason is Reason.REPLAYED
+
+
+def test_frame_reordered_across_the_wrap_is_accepted_once():
+    w = ReplayWindow(64)
+    w.accept(U32 - 1, 10)
+    w.accept(1, 13)                                 # U32 and 0 still in flight
+    w.accept(U32, 11)                               # 2 behind: inside the window
+    w.accept(0, 12)
+    for seq in (U32, 0):
+        with pytest.raises(ProtocolError) as info:
+            w.accept(seq, 12)
+        assert info.value.reason is Reason.REPLAYED
+    assert w.restarts == 0
+
+
+@pytest.mark.parametrize('ahead,accepted', [(P.SEQ_HALF - 1, True), (P.SEQ_HALF, False)])
+def test_half_the_sequence_space_is_ahead(ahead, accepted):
+    """2**31 - 1 ahead is newer; 2**31 ahead counts as behind (far below the window)."""
+    w = ReplayWindow(64)
+    w.accept(U32 - 5, 100)
+    seq = (U32 - 5 + ahead) & U32
+    if accepted:
+        w.accept(seq, 100)
+        assert w.highest == seq
+    else:
+        with pytest.raises(ProtocolError) as info:
+            w.accept(seq, 100)
+        assert info.value.reason is Reason.STALE
+
+
+def test_window_edge_across_the_wrap():
+    w = ReplayWindow(64)
+    w.accept(30, 100)                               # the window covers U32 - 32 .. 30
+    w.accept((30 - 63) & U32, 99)                   # 63 behind, across the wrap
+    with pytest.raises(ProtocolError) as info:
+        w.accept((30 - 64) & U32, 99)
+    assert info.value.reason is Reason.STALE
+
+
 @pytest.mark.parametrize('size', [0, 1025])
 def test_replay_window_size_bounds(size):
     with pytest.raises(ValueError, match=str(size)):
@@ -410,6 +542,50 @@ def test_receiver_counts_each_refusal_and_keeps_the_window_clean():
     assert (rx.accepted, rx.rejected) == (2, 5)
     assert rx.last_error.reason is Reason.WRONG_PEER
     assert set(rx.counts) == {r.value for r in Reason}
+
+
+def test_receiver_checks_type_and_direction_before_anything_changes():
+    rx = Receiver(robot_id=7, from_robot=True, types=(StateFrame, HeartbeatFrame))
+    station = Sender(7, seq=10**6)
+    robot = Sender(7, from_robot=True)
+    assert rx.accept(station.pack(HeartbeatFrame, 100)) is None        # reflected
+    assert rx.accept(station.pack(CommandFrame, 100, 0.5, 0.0)) is None
+    assert rx.accept(robot.pack(EstopFrame, 100)) is None              # not taken here
+    assert (rx.counts['wrong_direction'], rx.counts['unexpected_type']) == (2, 1)
+    assert rx.window.highest is None and rx.accepted == 0
+    assert rx.accept(robot.pack(HeartbeatFrame, 101)) is not None
+
+
+@pytest.mark.parametrize('offset_us,accepted', [(1_000_000, True), (1_000_001, False),
+                                                (-1_000_000, True), (-1_000_001, False)])
+def test_receiver_bounds_the_stamp_by_the_clock(offset_us, accepted):
+    now = 5_000_000_000
+    rx = Receiver(robot_id=1, max_offset_us=1_000_000)
+    got = rx.accept(Sender(1).pack(HeartbeatFrame, now + offset_us), now)
+    assert (got is not None) == accepted
+    if not accepted:
+        assert rx.last_error.reason is Reason.BAD_STAMP and rx.window.highest is None
+
+
+def test_far_future_stamp_and_top_seq_do_not_wedge_the_receiver():
+    """Issue 10, item 3: seq 0xFFFFFFFF with a far-future stamp, then real frames."""
+    now = 1_700_000_000_000_000
+    rx = Receiver(robot_id=1, max_offset_us=1_000_000)
+    forged = StateFrame(1, U32, P.U64_MAX // 2, *[0.0] * 6).serialize()
+    assert rx.accept(forged, now) is None and rx.last_error.reason is Reason.BAD_STAMP
+    tx = Sender(1, seq=3)
+    for i in range(5):
+        assert rx.accept(tx.pack(StateFrame, now + i, *[0.0] * 6), now + i) is not None
+
+
+@pytest.mark.parametrize('stamp,accepted', [(2_000_000, True), (1_999_999, False)])
+def test_receiver_refuses_frames_stamped_before_it_started(stamp, accepted):
+    rx = Receiver(robot_id=1, max_offset_us=10**9, not_before_us=2_000_000)
+    got = rx.accept(Sender(1).pack(HeartbeatFrame, stamp), 2_500_000)
+    assert (got is not None) == accepted
+    if not accepted:
+        assert rx.last_error.reason is Reason.STALE and 'before this receiver' in \
+            str(rx.last_error)
 
 
 def test_sender_numbers_frames_and_wraps():
@@ -525,7 +701,7 @@ def test_load_key(tmp_path):
     path.write_text('  ' + bytes(range(32)).hex() + '\n')
     os.chmod(path, 0o600)
     key = P.load_key(str(path))
-    assert key.tag(b'x') == KEY.tag(b'x')
+    assert key.tag(STATE_BYTES[:71]) == KEY.tag(STATE_BYTES[:71])
     assert P.key_file_is_private(str(path))
     assert 'secret' in repr(key) and '0001' not in repr(key)
     os.chmod(path, 0o644)
@@ -537,6 +713,7 @@ def test_load_key(tmp_path):
 def test_bad_key_files_are_named(tmp_path, text, match):
     path = tmp_path / 'bad.key'
     path.write_text(text)
+    os.chmod(path, 0o600)
     with pytest.raises(ValueError, match=match) as info:
         P.load_key(str(path))
     assert str(path) in str(info.value)
@@ -546,6 +723,32 @@ def test_missing_key_file_is_named(tmp_path):
     with pytest.raises(ValueError, match='cannot read') as info:
         P.load_key(str(tmp_path / 'none.key'))
     assert 'none.key' in str(info.value)
+
+
+@pytest.mark.parametrize('mode,ok', [(0o600, True), (0o400, True), (0o640, False),
+                                     (0o604, False), (0o644, False)])
+def test_key_file_must_be_private(tmp_path, mode, ok):
+    path = tmp_path / 'robot.key'
+    path.write_text(bytes(range(32)).hex())
+    os.chmod(path, mode)
+    if ok:
+        assert P.check_key_file(str(path)) is None and P.load_key(str(path))
+    else:
+        with pytest.raises(ValueError) as info:
+            P.load_key(str(path))
+        message = str(info.value)
+        assert f'mode {mode:04o}' in message and f"chmod 600 '{path}'" in message
+    assert P.load_key(str(path), require_private=False)
+
+
+def test_key_file_of_another_user_is_refused(tmp_path, monkeypatch):
+    path = tmp_path / 'robot.key'
+    path.write_text(bytes(range(32)).hex())
+    os.chmod(path, 0o600)
+    monkeypatch.setattr(os, 'geteuid', lambda: os.stat(path).st_uid + 1)
+    with pytest.raises(ValueError, match='not to the running user') as info:
+        P.load_key(str(path))
+    assert 'chown' in str(info.value)
 
 
 def test_key_length_boundary():

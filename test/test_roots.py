@@ -76,3 +76,31 @@ def test_follower_gain_check_never_loads_numpy_or_scipy():
     out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
                          check=True).stdout
     assert out.strip() == '[]'
+
+
+# --------------------------------------------------------------------------
+# issue 11, item 16: tiny kT, the real root near 0 to a relative tolerance
+# --------------------------------------------------------------------------
+
+@pytest.mark.parametrize('kT', [1e-8, 1e-12, 1e-16, 1e-20, 1e-100, 1e-300])
+@pytest.mark.parametrize('d', [-0.9, -E1 * E1, 0.5])
+def test_tiny_gain_real_root_is_exact_to_relative_precision(kT, d):
+    # Psi(a) = kT with Psi(a) = a (d - e^a): a = -kT/c - kT^2/c^3 + O(kT^3), c = 1 - d
+    c = 1.0 - d
+    series = -kT / c - kT * kT / c ** 3
+    s = R.rightmost_root(kT, d, 1.0)
+    assert s.imag == 0.0 and s.real < 0.0                 # stable for every kT > 0 (Thm 3.2)
+    assert abs(s.real - series) <= 1e-13 * abs(series)
+
+
+@pytest.mark.parametrize('kT, sign', [(1e-300, -1.0), (-1e-300, 1.0)])
+def test_tiny_gain_boundary_pair_has_the_sign_of_minus_kT(kT, sign):
+    # just inside (kT > 0: stable) and just outside (kT < 0: unstable, Thm 3.2) of kT = 0
+    assert math.copysign(1.0, R.rightmost_root(kT, -0.135, 0.8).real) == sign
+
+
+@pytest.mark.parametrize('d', [1.0 - 2.0 ** -53, 1.0 - 1e-12, 0.5])
+def test_critical_point_near_d_1_solves_3_34_to_relative_precision(d):
+    (a,), _ = R.critical_points(d)
+    # (1 + a) e^a = d  <=>  log1p(a) + a = log(d)  (Eq. 3.34); a ~ (d - 1)/2 for d -> 1
+    assert abs(math.log1p(a) + a - math.log(d)) <= 4.0 * sys.float_info.epsilon * abs(a)

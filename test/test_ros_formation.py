@@ -1,22 +1,13 @@
-"""Formation nodes over real DDS: scenario vs offline simulator, stale leader, bad parameters.
+"""Formation nodes over real DDS: runner cleanup, stale leader, bad parameters.
 
-Tolerance of the scenario comparison (stated in README): after settling, each
-follower's mean rho agrees with the offline simulator within 1 mm and its mean
-alpha within 0.05 deg, and its rho std stays below 1 mm.  The lockstep sim
-publishes a step's odometry only after every delay buffer has released what
-is due (``/clock_ack``), so each follower sees the same data at every step as
-in the offline simulator; what is left is float formatting (measured: 1e-7 m).
-The test freezes one delay buffer for a second of wall time mid-run
-(SIGSTOP) to show that the result does not depend on scheduling.
+The exactness of whole scenario runs against the offline simulator is
+test_ros_lockstep.py's.
 """
-import json
 import math
 import os
-import re
 import signal
 import subprocess
 import sys
-import threading
 import time
 
 import pytest
@@ -45,59 +36,6 @@ def _children(pid):
         except (OSError, IndexError, ValueError):
             continue
     return out
-
-
-def test_scenario_with_node_processes_reaches_the_offline_result(tmp_path):
-    from merlin_formation import scenario as S
-    from merlin_formation.offline import simulate
-    from merlin_formation.record import read_odometry
-
-    runner = subprocess.Popen([sys.executable, '-m', 'merlin', 'scenario', 'v_formation',
-                               '--json', '--duration', '40', '--no-plot',
-                               '--out', str(tmp_path / 'r')],
-                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    err_lines, frozen = [], []
-
-    def watch():                     # progress lines: freeze merlin4's delay buffer at t >= 8 s
-        for line in runner.stderr:
-            err_lines.append(line)
-            m = re.search(r't =\s*([\d.]+) /', line)
-            if m and float(m.group(1)) >= 8.0 and not frozen:
-                pid = next(p for p, c in _children(runner.pid).items()
-                           if 'delay_buffer' in c and '__ns:=/merlin4' in c)
-                os.kill(pid, signal.SIGSTOP)
-                time.sleep(1.0)                          # [s] wall: the sim must wait for it
-                os.kill(pid, signal.SIGCONT)
-                frozen.append(pid)
-    watcher = threading.Thread(target=watch, daemon=True)
-    watcher.start()
-    try:
-        stdout = runner.communicate(timeout=400)[0]
-    finally:
-        runner.kill()                  # its nodes follow it (merlin.cli.die_with_parent)
-    watcher.join(10)
-    err = ''.join(err_lines)
-    assert runner.returncode == 0, err[-3000:]
-    assert frozen, 'the delay buffer was never frozen: ' + err[-2000:]
-    got = json.loads(stdout)
-    scn = S.load('v_formation')
-    want = simulate(scn, duration=40.0).summary(scn)['followers']
-    for f, w in want.items():
-        g = got['followers'][f]
-        assert g['samples'] == w['samples'], (f, g['samples'], w['samples'])   # none lost
-        assert abs(g['rho_mean'] - w['rho_mean']) < RHO_TOL, (f, g, w)
-        assert abs(g['alpha_mean'] - w['alpha_mean']) < ALPHA_TOL, (f, g, w)
-        assert g['rho_std'] < RHO_TOL, (f, g)
-        assert g['counts']['over_delay_max'] == 0, (f, g)     # no step saw a late message
-    assert got['real_time_factor'] > 1.0
-    sim_log = (tmp_path / 'r' / 'logs' / 'sim.log').read_text()
-    assert 'ack_timeouts=0' in sim_log and 'lockstep_timeouts=0' in sim_log, sim_log[-2000:]
-    # the MCAP recording holds every topic and replays the same states
-    rec = got['recorded']
-    assert rec['/merlin2/odom'] >= 390 and rec['/merlin5/leader/odom'] > 300
-    assert rec['/merlin4/formation'] > 300 and rec['/merlin3/cmd_vel'] > 300
-    odom = read_odometry(tmp_path / 'r' / 'bag', scn.robots)
-    assert odom['merlin1'].shape[0] >= 390
 
 
 def test_nodes_stop_when_the_runner_is_killed(tmp_path):

@@ -64,10 +64,59 @@ def test_node_list_one_process_per_node_with_the_right_wiring():
     sim = next(s for s in specs if s.executable == 'sim')
     # merlin1: leader node + 2 buffers + monitor + recorder; merlin3: follower + 2 buffers + ...
     assert dict(sim.parameters)['expect_subscribers'] == [5, 3, 5, 3, 3]
-    args = next(s for s in specs if s.executable == 'follower').ros_args('f.yaml')
-    assert args[:3] == ['--ros-args', '-r', '__node:=follower'] and 'use_sim_time:=true' in args
+    fol = next(s for s in specs if s.executable == 'follower')
+    args = fol.ros_args('f.yaml')
+    # lockstep: followers and buffers compute from stamps, no /clock (docs/lockstep.md)
+    assert args[:3] == ['--ros-args', '-r', '__node:=follower'] and 'use_sim_time:=true' not in args
+    assert dict(fol.parameters) == {'lockstep': True, 'leader_acked': True}
+    assert dict(buf.parameters) == {'lockstep': True}
     assert 'use_sim_time:=true' not in sim.ros_args('f.yaml')
-    assert dict(sim.parameters)['expect_acks'] == 4
+    assert dict(sim.parameters)['lockstep'] is True
+    leader = next(s for s in specs if s.executable == 'leader')
+    assert 'use_sim_time:=true' in leader.ros_args('f.yaml')
+
+
+def test_free_running_nodes_run_on_sim_time_without_the_step_protocol():
+    specs = S.node_specs(S.load('v_formation'), lockstep=False)
+    for s in specs:
+        if s.executable in ('follower', 'delay_buffer'):
+            assert 'lockstep' not in dict(s.parameters)
+            assert 'use_sim_time:=true' in s.ros_args('f.yaml')
+    assert dict(specs[0].parameters)['lockstep'] is False
+
+
+def test_composed_specs_keep_each_link_in_one_process_and_every_node():
+    from merlin.compose import parse
+    scn = S.load('v_formation')
+    plain = S.node_specs(scn)
+    specs = S.node_specs(scn, compose=2)
+    assert [s.executable for s in specs] == ['compose'] * 3 and len({s.label for s in specs}) == 3
+    nodes = [parse(s.ros_args('f.yaml')) for s in specs]
+    assert [exe for exe, _ in nodes[0]] == ['sim', 'leader', 'monitor']
+    assert sum(len(n) for n in nodes) == len(plain)
+    for group in nodes[1:]:                  # a link's buffer and follower share a process
+        ns = [a for _, args in group for a in args if a.startswith('__ns:=')]
+        assert all(ns.count(x) == 2 for x in ns)
+    # each node keeps its own arguments (its --ros-args apply to it alone)
+    flat = [(exe, args) for group in nodes for exe, args in group]
+    assert sorted(flat) == sorted((s.executable, s.ros_args('f.yaml')) for s in plain)
+
+
+@pytest.mark.parametrize('argv,needle', [
+    ([], 'give one --node'), (['follower'], 'give one --node'), (['--node'], 'needs an EXECUTABLE'),
+    (['--node', 'tune'], 'not composable')])
+def test_compose_refuses_bad_arguments(argv, needle):
+    from merlin.compose import parse
+    with pytest.raises(ValueError, match=needle):
+        parse(argv)
+
+
+def test_zero_delay_link_is_a_direct_link(tmp_path):
+    p = _write(tmp_path, BASE + '/**/delay_buffer:\n  ros__parameters: {delay_min: 0.0, '
+               'delay_max: 0.0}\n')
+    scn = S.load(p)
+    assert scn.links[0].delay is None
+    assert 'delay_buffer' not in [s.executable for s in S.node_specs(scn)]
 
 
 def test_grouped_delay_buffers_share_one_process_with_one_link_each():
@@ -80,13 +129,13 @@ def test_grouped_delay_buffers_share_one_process_with_one_link_each():
     links = []
     for b in buffers:
         got, rest = parse_links(b.ros_args('f.yaml'))
-        assert rest[0] == '--ros-args' and 'use_sim_time:=true' in rest
+        assert rest[0] == '--ros-args' and 'lockstep:=true' in rest
         # nodes keep their name, so that /merlin4/delay_buffer: keys in the file apply
         assert [a for a in rest if a.startswith('__node:=')] == ['__node:=delay_buffer']
         links += got
     assert ('/merlin4', '/merlin3/odom', '/merlin4/leader/odom') in links and len(links) == 4
     sim = next(s for s in specs if s.executable == 'sim')
-    assert dict(sim.parameters)['expect_acks'] == 4          # one ack per node, not per process
+    assert all(dict(b.parameters) == {'lockstep': True} for b in buffers)
     assert len(specs) == len(S.node_specs(scn)) - 2
 
 

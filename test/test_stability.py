@@ -383,3 +383,70 @@ def test_attraction_delay_boundary_pair_by_simulation():
     assert a.T_a < 0.5 * a.T_local                                  # global bound is the binding one
     assert _all_converge(M, N, 0.95 * a.T_a)
     assert not _all_converge(M, N, 1.05 * a.T_a)
+
+
+# --------------------------------------------------------------------------
+# issue 11, items 17-18: "NOT verified" and the whole open interval |d| < 1
+# --------------------------------------------------------------------------
+
+def test_failed_verification_is_reported_and_exits_3(monkeypatch, capsys):
+    import dataclasses
+
+    from merlin_formation import tune
+    real = S.verify_rightmost
+    monkeypatch.setattr(S, 'verify_rightmost',
+                        lambda *a, **kw: dataclasses.replace(real(*a, **kw), verified=False))
+    code = tune.main(['tune', '--delay', '0.8', '--k', '1.2', '--d', '-0.135'])
+    out = capsys.readouterr()
+    assert code == 3
+    assert '  NOT verified: residual' in out.out and '  verified:' not in out.out
+    assert 'NOT verified' in out.err and out.err.count('\n') == 1
+
+
+def test_passed_verification_says_verified_and_exits_0(capsys):
+    from merlin_formation import tune
+    assert tune.main(['tune', '--delay', '0.8', '--k', '1.2', '--d', '-0.135']) == 0
+    assert '  verified: residual' in capsys.readouterr().out
+
+
+# d within a few ulps of -1 and 1 (the open interval), and the values of the issue
+NEAR_ONE = [-1.0 + 2.0 ** -53, -1.0 + 1e-15, -1.0 + 3e-12, -1.0 + 1e-9,
+            1.0 - 2.0 ** -53, 1.0 - 1.1e-16, 1.0 - 1e-12]
+
+
+@pytest.mark.parametrize('d', NEAR_ONE)
+def test_check_handles_d_next_to_plus_minus_one(d):
+    from merlin_formation import tune
+    rep = tune.check(1.0, d, 0.8)
+    assert rep['verification']['ok']
+    assert not rep['stable']                          # kT = 0.8 >> the bound, which -> 0
+    assert rep['kT_bound'] < 0.01
+    k_opt, lam = rep['optimal_k_for_d'], rep['optimal_lambda0_for_d']
+    if d < 0.0:                             # Lemma 3.2, b != 0: a = ln(-d), k = 2 d ln(-d)
+        L = math.log(-d)
+        assert lam == pytest.approx(L / 0.8, rel=1e-9)
+        assert k_opt == pytest.approx(2.0 * d * L / 0.8, rel=1e-9)
+    else:                                   # b = 0: a ~ (d - 1)/2, k = Psi(a) ~ (1-d)^2/4
+        assert lam == pytest.approx((d - 1.0) / 2.0 / 0.8, rel=1e-6)
+        assert k_opt == pytest.approx((1.0 - d) ** 2 / 4.0 / 0.8, rel=1e-6)
+
+
+# d = -1 + delta: the rightmost real part is delta (f^2 - 1) (normalized), which double
+# precision resolves (|z| eps ~ 4e-16) only for delta >> 1e-14; nearer to -1 the report
+# carries the "on the stability boundary to numerical precision" warning instead
+@pytest.mark.parametrize('d', [-1.0 + 3e-12, -1.0 + 1e-9, 1.0 - 1e-12])
+@pytest.mark.parametrize('f, stable', [(0.5, True), (1.01, False)])
+def test_region_boundary_pairs_next_to_plus_minus_one(d, f, stable):
+    k = f * gains.kt_bound(d) / 0.8
+    rep = S.verify_rightmost(k, d, 0.8, count=4)
+    assert rep.verified
+    assert gains.in_region(k, d, 0.8) == stable
+    assert (rep.rightmost.real < 0.0) == stable
+
+
+def test_lemma_b_next_to_minus_one_tends_to_pi():
+    # tan(b/2) = 2 (b/2) / |L| with L = ln(-d) -> 0: b = pi - 2u, u = |L|/pi (1 + O(L))
+    for d in [-1.0 + 1e-15, -1.0 + 3e-12, -1.0 + 1e-7]:
+        L = math.log(-d)
+        b = [p.b for p in S.intersections(d) if p.case == 'b!=0'][0]
+        assert abs((math.pi - b) - 2.0 * abs(L) / math.pi) <= 1e-15 + 1e-6 * abs(L)

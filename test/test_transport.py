@@ -1,13 +1,21 @@
-"""UDP, serial (pyserial loop://) and pty transports, and their parameter checks."""
+"""UDP, serial (pyserial loop://) and pty transports, and their parameter checks.
+
+Also: kernel drops are counted (``SO_RXQ_OVFL``), and a serial port whose
+device disappears is reopened when it comes back.
+"""
+import os
 import queue
 import random
 import socket
+import threading
+import time
 
 import pytest
 
 from merlin_bridge.protocol import CommandFrame, Sender, StateFrame, decode
-from merlin_bridge.transport import (PtyTransport, SerialTransport, TransportError,
-                                     UdpTransport, check_transport_params, open_transport)
+from merlin_bridge.transport import (SO_RXQ_OVFL, PtyTransport, SerialTransport,
+                                     TransportError, UdpTransport, check_transport_params,
+                                     open_transport)
 
 WAIT = 10.0     # [s] upper bound for a delivery on a loaded machine; never a fixed sleep
 
@@ -41,8 +49,17 @@ def frames(n, robot=1):
 
 # -- UDP -----------------------------------------------------------------------------
 
+def wait_for(cond, what, timeout=WAIT):
+    """Wait for ``cond()`` (polling); fail naming ``what`` after ``timeout`` s."""
+    end = time.monotonic() + timeout
+    while not cond():
+        if time.monotonic() > end:
+            raise AssertionError(f'timed out after {timeout} s waiting for {what}')
+        time.sleep(0.01)
+
+
 def test_udp_both_ways_with_a_learned_peer(closing):
-    robot = UdpTransport('127.0.0.1', 0, '127.0.0.1', 0)          # learns its station
+    robot = UdpTransport('127.0.0.1', 0, '127.0.0.1', 0, learn_peer=True)   # learns its station
     closing(robot)
     station = UdpTransport('127.0.0.1', 0, '127.0.0.1', robot.local_address[1])
     closing(station)
@@ -58,11 +75,11 @@ def test_udp_both_ways_with_a_learned_peer(closing):
     assert [d for d, _ in got] == sent
     source = got[0][1]
     assert source == station.local_address
-    assert robot.is_peer(source)
-    robot.learn_peer(source)
+    assert robot.peer.matches(source)
+    robot.peer.learned(source)
     assert robot.send(sent[0])
     data, source = at_station.get()[0]
-    assert data == sent[0] and station.is_peer(source)
+    assert data == sent[0] and station.peer.matches(source)
     assert station.stats()['tx_frames'] == 3 and robot.stats()['rx_frames'] == 3
     assert 'udp 127.0.0.1:' in station.describe()
 
@@ -70,17 +87,47 @@ def test_udp_both_ways_with_a_learned_peer(closing):
 def test_udp_peer_check_refuses_other_ports_and_hosts(closing):
     station = UdpTransport('127.0.0.1', 0, '127.0.0.1', 40000)
     closing(station)
-    assert station.is_peer(('127.0.0.1', 40000))
-    assert not station.is_peer(('127.0.0.1', 40001))
-    assert not station.is_peer(('127.0.0.2', 40000))
-    learner = UdpTransport('127.0.0.1', 0, '127.0.0.1', 0)
+    assert station.peer.matches(('127.0.0.1', 40000))
+    assert not station.peer.matches(('127.0.0.1', 40001))
+    assert not station.peer.matches(('127.0.0.2', 40000))
+    station.peer.learned(('127.0.0.1', 40001))               # a fixed peer learns nothing
+    assert station.peer.reply_to == ('127.0.0.1', 40000)
+    learner = UdpTransport('127.0.0.1', 0, '127.0.0.1', 0, learn_peer=True)
     closing(learner)
-    assert learner.is_peer(('127.0.0.1', 12345))
-    assert not learner.is_peer(('127.0.0.2', 12345))
+    assert learner.peer.matches(('127.0.0.1', 12345))
+    assert not learner.peer.matches(('127.0.0.2', 12345))
+
+
+@pytest.mark.parametrize('port,learn', [(0, False), (5600, True)])
+def test_udp_learning_is_opt_in_and_needs_port_0(port, learn):
+    with pytest.raises(TransportError, match='learn_peer'):
+        UdpTransport('127.0.0.1', 0, '127.0.0.1', port, learn_peer=learn)
+
+
+@pytest.mark.skipif(SO_RXQ_OVFL is None, reason='SO_RXQ_OVFL is Linux only')
+def test_udp_counts_datagrams_the_kernel_dropped(closing):
+    """A full receive buffer: every datagram is either delivered or counted as dropped."""
+    t = UdpTransport('127.0.0.1', 0, '127.0.0.1', 1, rx_buffer=4096)     # a few datagrams
+    closing(t)
+    assert t.stats()['rx_buffer_bytes'] > 0
+    n = 300                                 # below the loopback backlog (1000): no other drops
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        for data in frames(n):
+            s.sendto(data, t.local_address)  # nobody reads yet: the buffer overflows
+    got = Collector()
+    t.start(got)
+    wait_for(lambda: t.stats()['rx_frames'] > 0, 'the queued datagrams')
+    # the drop count rides on the next datagram queued after the drops
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.sendto(b'marker', t.local_address)
+    wait_for(lambda: any(d == b'marker' for d, _ in list(got.q.queue)), 'the marker')
+    stats = t.stats()
+    assert stats['rx_kernel_drops'] > 0
+    assert stats['rx_frames'] - 1 + stats['rx_kernel_drops'] == n
 
 
 def test_udp_delivers_any_datagram_for_the_codec_to_judge(closing):
-    robot = UdpTransport('127.0.0.1', 0, '127.0.0.1', 0)
+    robot = UdpTransport('127.0.0.1', 0, '127.0.0.1', 0, learn_peer=True)
     closing(robot)
     got = Collector()
     robot.start(got)
@@ -213,3 +260,103 @@ def test_peer_port_lower_bound_is_the_callers():
         == 'peer_port = 0 outside [1, 65535]'
     assert check_transport_params({**GOOD, 'transport': 'pty'}, kinds=('udp', 'serial')) \
         == "transport = 'pty' is not one of: udp, serial"
+
+
+@pytest.mark.skipif(SO_RXQ_OVFL is None, reason='SO_RXQ_OVFL is Linux only')
+def test_udp_flood_cannot_push_out_the_peers_frames(closing):
+    """The peer has a queue of its own: others overflow theirs, the peer's frames all arrive."""
+    peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    peer.bind(('127.0.0.1', 0))
+    try:
+        t = UdpTransport('127.0.0.1', 0, '127.0.0.1', peer.getsockname()[1], rx_buffer=4096)
+        closing(t)
+        assert t.stats()['rx_peer_queue'] is True
+        mine = frames(5, robot=7)
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as flood:
+            for i, data in enumerate(frames(300)):
+                flood.sendto(data, t.local_address)
+                if i % 60 == 59:
+                    peer.sendto(mine[i // 60], t.local_address)   # amid the flood
+            got = Collector()
+            t.start(got)
+            wait_for(lambda: t.stats()['rx_frames'] >= 5, 'the first datagrams')
+            flood.sendto(b'marker', t.local_address)               # carries the drop count
+            wait_for(lambda: any(d == b'marker' for d, _ in list(got.q.queue)), 'the marker')
+        delivered = [d for d, _ in list(got.q.queue)]
+        assert delivered[:5] == mine                 # all of them, and first
+        stats = t.stats()
+        assert stats['rx_kernel_drops'] > 0 and stats['rx_kernel_drops_peer'] == 0
+        assert stats['rx_frames'] + stats['rx_kernel_drops'] == 300 + 5 + 1
+        assert t.send(b'reply') and peer.recv(100) == b'reply'    # sent from the same port
+    finally:
+        peer.close()
+
+
+def test_udp_port_stays_exclusive(closing):
+    """The peer's queue shares our port, but no other socket can bind it."""
+    t = UdpTransport('127.0.0.1', 0, '127.0.0.1', 9)
+    closing(t)
+    port = t.local_address[1]
+    for reuse in (0, 1):
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, reuse)
+            with pytest.raises(OSError):
+                s.bind(('127.0.0.1', port))
+
+
+# -- serial reconnect ----------------------------------------------------------------------
+
+def test_serial_port_reopens_when_its_pty_disappears_and_comes_back(closing, tmp_path):
+    """The device path is a symlink (as /dev/serial/by-id/...) to a pty that goes away.
+
+    While it is gone the transport counts failed reopen attempts; when a new
+    pty appears at the same path, it reconnects and frames flow again, both
+    ways.
+    """
+    link = tmp_path / 'ttyMERLIN'
+    first = PtyTransport()
+    os.symlink(first.device, link)
+    port = SerialTransport(str(link), 115200)
+    closing(port)
+    got = Collector()
+    port.start(got)
+    sent = frames(6)
+    first.send(sent[0])
+    assert got.get()[0][0] == sent[0]
+    # the device disappears: the reader fails, closes and retries with backoff
+    first.close()
+    os.unlink(link)
+    wait_for(lambda: port.stats()['reopen_failures'] >= 2, 'failed reopen attempts')
+    stats = port.stats()
+    assert stats['connected'] is False and stats['rx_errors'] >= 1
+    assert stats['reconnects'] == 0 and 'ttyMERLIN' in port.last_reopen_error
+    assert port.send(sent[1]) is False                       # nowhere to write: counted
+    # it comes back at the same path
+    second = PtyTransport()
+    closing(second)
+    os.symlink(second.device, link)
+    wait_for(lambda: port.stats()['reconnects'] == 1, 'the reconnect')
+    assert port.stats()['connected'] is True
+    back = Collector()
+    second.start(back)
+    for data in sent[2:]:
+        second.send(data)
+    assert [d for d, _ in got.get(4)] == sent[2:]
+    assert port.send(sent[1])
+    assert back.get()[0][0] == sent[1]
+    assert port.stats()['reopen_attempts'] == port.stats()['reopen_failures'] + 1
+
+
+def test_serial_reopen_stops_when_closed(tmp_path):
+    """close() during the backoff ends the reader promptly (no thread left retrying)."""
+    link = tmp_path / 'ttyGONE'
+    pty = PtyTransport()
+    os.symlink(pty.device, link)
+    port = SerialTransport(str(link), 115200)
+    port.start(Collector())
+    pty.close()
+    os.unlink(link)
+    wait_for(lambda: port.stats()['reopen_failures'] >= 1, 'a failed reopen')
+    port.close()
+    assert not port._thread.is_alive()
+    assert threading.active_count() >= 1

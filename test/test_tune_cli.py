@@ -519,3 +519,150 @@ def test_subprocess_recommend_plots(tmp_path):
                                              'fig3_9_k_a_plane.png', 'fig3_10_rightmost_root.png']
     for w in wrote:
         assert red_star_pixels(check_png(w)) > 20
+
+
+# --------------------------------------------------------------------------
+# --closed-loop / --optimize closed-loop (issue 12): the measured decay
+# --------------------------------------------------------------------------
+
+T8 = 0.8
+K35, D35 = 4.0 * E2 / T8, -E2                       # Thm 3.5 for T = 0.8 s
+CLOSED_LOOP_KEYS = {'decay_linear', 'decay_closed_loop', 'ratio', 'settles',
+                    'oscillation_amplitude', 'saturated_steps', 'rightmost_root', 'stable'}
+S_CONSTRUCTED = -0.5                                  # real root of (3.21) by construction
+K_CONSTRUCTED = -0.3 * S_CONSTRUCTED - S_CONSTRUCTED * math.exp(S_CONSTRUCTED * 1.0)
+
+
+@pytest.mark.parametrize('k,d,T,expected', [
+    (0.3, 0.0, 0.8, complex(lambertw(-0.3 * 0.8, 0)) / 0.8),         # real (kT < e^-1)
+    (1.2, 0.0, 0.8, complex(lambertw(-1.2 * 0.8, 0)) / 0.8),         # oscillatory (kT > e^-1)
+    (K_CONSTRUCTED, -0.3, 1.0, complex(S_CONSTRUCTED, 0.0)),         # k = d s - s e^{sT}
+], ids=['P real', 'P oscillatory', 'PD real'])
+def test_closed_loop_linear_model_recovers_the_rightmost_root(capsys, k, d, T, expected):
+    rep = run_json(capsys, '--delay', T, '--k', k, '--d', d, '--closed-loop', '--model', 'linear')
+    assert rep['mode'] == 'closed_loop' and rep['model'] == 'linear'
+    assert CLOSED_LOOP_KEYS <= set(rep)
+    assert c(rep['rightmost_root']) == pytest.approx(up(expected), abs=1e-9)
+    assert rep['decay_linear'] == pytest.approx(expected.real, abs=1e-9)
+    assert rep['settles'] is True and rep['saturated_steps'] == 0
+    assert rep['decay_closed_loop'] == pytest.approx(expected.real, rel=0.02)
+    assert rep['fit']['method'] == ('peaks' if abs(expected.imag) > 1e-9 else 'samples')
+
+
+def test_closed_loop_default_is_thm_3_5_on_the_circle(capsys):
+    rep = run_json(capsys, '--delay', T8, '--closed-loop')
+    assert rep['gains_from'] == 'thm_3_5' and rep['model'] == 'nonlinear'
+    assert (rep['k'], rep['d']) == pytest.approx((K35, D35), abs=1e-12)
+    assert rep['rho_d'] == 2.0 and rep['alpha_d'] == pytest.approx(math.pi / 4)
+    assert rep['ts'] == 0.1 and rep['initial_error'] == 0.2
+    assert rep['delay_profile']['kind'] == 'constant'
+    assert rep['delay_profile']['effective_max'] == pytest.approx(T8)
+    assert rep['fit']['window'] == [3.0, 40.0]
+    assert rep['decay_linear'] == pytest.approx(-2.0 / T8, abs=1e-9)      # Thm 3.5
+    assert rep['settles'] is True and rep['stable'] is True
+    assert rep['ratio'] == pytest.approx(rep['decay_closed_loop'] / rep['decay_linear'])
+    assert -2.0 / T8 / 5.0 < rep['decay_closed_loop'] < 0.0      # far slower than (3.20)
+
+
+def test_closed_loop_straight_path_is_close_to_the_theory(capsys):
+    circle = run_json(capsys, '--delay', T8, '--closed-loop')
+    straight = run_json(capsys, '--delay', T8, '--closed-loop', '--path', 'straight')
+    assert straight['alpha_d'] == 0.0 and straight['settles']
+    assert straight['ratio'] > 0.6 > 0.2 > circle['ratio']
+
+
+def test_closed_loop_not_settling_is_null(capsys):
+    args = ['--delay', T8, '--k', 1.2, '--d', -0.135, '--closed-loop']
+    rep = run_json(capsys, *args)
+    assert rep['decay_linear'] < 0.0                     # (3.20) says it decays
+    assert rep['settles'] is False and rep['stable'] is False
+    assert rep['decay_closed_loop'] is None and rep['ratio'] is None
+    assert rep['oscillation_amplitude'] > 0.2 and rep['saturated_steps'] > 0
+    rc, _, _ = run(capsys, *args, '--fail-unstable')
+    assert rc == 1
+
+
+def test_closed_loop_path_file_and_delay_profile(capsys):
+    rep = run_json(capsys, '--delay', T8, '--closed-loop', '--path', ROOT / 'config' / 'p_type.yaml',
+                   '--delay-min', 0.4, '--hold-time', 1.0, '--loss', 0.1, '--seed', 3,
+                   '--ts', 0.05, '--alpha-d', 0.3)
+    assert 'p_type' in rep['path'] and rep['ts'] == 0.05 and rep['alpha_d'] == 0.3
+    assert rep['delay_profile'] == {'kind': 'piecewise_constant', 'delay_min': 0.4,
+                                    'delay_max': T8, 'effective_max': pytest.approx(T8),
+                                    'hold_time': 1.0, 'loss': 0.1, 'seed': 3}
+    assert isinstance(rep['settles'], bool)
+
+
+def test_optimize_closed_loop_beats_thm_3_5_inside_the_region(capsys):
+    rep = run_json(capsys, '--delay', T8, '--optimize', 'closed-loop', '--grid', 3)
+    opt, thm = rep['optimum'], rep['thm_3_5']
+    assert rep['mode'] == 'optimize' and rep['stable'] is True
+    assert (thm['k'], thm['d']) == pytest.approx((K35, D35), abs=1e-12)
+    assert opt['kT'] < pd_bound(opt['d']) * (1 - rep['margin']) + 1e-12  # (3.23) at T, so below T
+    assert opt['decay_closed_loop'] <= thm['decay_closed_loop'] < 0.0
+    assert rep['speedup_over_thm_3_5'] >= 1.0
+    assert [s['delay'] for s in rep['optimum_at_smaller_delays']] == pytest.approx([0.2, 0.4, 0.6])
+
+
+CL_TEXT = [
+    (['--delay', T8, '--closed-loop', '--model', 'linear', '--k', 1.2, '--d', -0.135],
+     ['  linear (3.20): rightmost root -0.648696+1.79992j 1/s -> decay -0.648696 1/s']),
+    (['--delay', T8, '--closed-loop', '--k', 1.2, '--d', -0.135], ['  formation: circle '
+     '(v_formation merlin1>merlin2), rho_d 2 m, alpha_d 0.785398 rad, Ts 0.1 s, delay '
+     'constant 0.8 s, initial error 0.2 m in rho']),
+]
+
+
+@pytest.mark.parametrize('args,lines', CL_TEXT, ids=['linear', 'nonlinear'])
+def test_closed_loop_text(capsys, args, lines):
+    rc, out, err = run(capsys, *args)
+    assert rc == 0 and err == ''
+    for line in lines:
+        assert line in out.splitlines(), out
+    assert 'settles: ' in out
+
+
+CL_BAD = [
+    (['--delay', T8, '--closed-loop', '--ts', 0.0005], ['--ts', '0.001 <= Ts <= 1', '0.0005']),
+    (['--delay', T8, '--closed-loop', '--ts', 1.5], ['--ts', '0.001 <= Ts <= 1', '1.5']),
+    (['--delay', T8, '--closed-loop', '--loss', 1], ['--loss', '0 <= P < 1', '1.0']),
+    (['--delay', T8, '--closed-loop', '--delay-min', 0.9], ['--delay-min', '0 <= S <= --delay',
+                                                            '0.9']),
+    (['--delay', T8, '--closed-loop', '--k', 0], ['--k', '0 < k <= 100', '0.0']),
+    (['--delay', T8, '--closed-loop', '--k', 101], ['--k', '0 < k <= 100', '101.0']),
+    (['--delay', T8, '--closed-loop', '--k', 1, '--d', 1], ['--d', '-1 < d < 1']),
+    (['--delay', 0, '--closed-loop'], ['--delay 0 needs --k']),
+    (['--delay', 11, '--closed-loop'], ['--delay', '<= 10 s', '11.0']),
+    (['--delay', T8, '--closed-loop', '--initial-error', 0], ['--initial-error', '0 < |E|']),
+    (['--delay', T8, '--closed-loop', '--fit-end', 3.5], ['--fit-end', '4 s <= T1', '3.5']),
+    (['--delay', T8, '--closed-loop', '--rho-d', 0.3], ['rho_min = 0.3 m', 'rho_d = 0.3']),
+    (['--delay', T8, '--closed-loop', '--alpha-d', 1.6], ['--alpha-d', 'pi/2', '1.6']),
+    (['--delay', T8, '--closed-loop', '--path', 'nowhere.yaml'], ['nowhere.yaml', 'does not exist']),
+    (['--delay', T8, '--closed-loop', '--model', 'linear', '--path', 'straight'],
+     ['--path', '--model linear']),
+    (['--delay', T8, '--closed-loop', '--model', 'cubic'], ['--model', "invalid choice: 'cubic'"]),
+    (['--delay', T8, '--closed-loop', '--optimize', 'closed-loop'], ['exclusive']),
+    (['--delay', T8, '--optimize', 'closed-loop', '--k', 1], ['--k/--d', '--optimize']),
+    (['--delay', T8, '--optimize', 'closed-loop', '--grid', 1], ['--grid', '2 <= N <= 41', '1']),
+    (['--delay', T8, '--closed-loop', '--grid', 5], ['--grid needs --optimize']),
+    (['--delay', T8, '--closed-loop', '--internal'], ['--internal', 'not used']),
+    (['--delay', T8, '--ts', 0.01], ['--ts needs --closed-loop']),
+    (['--delay', T8, '--k', 1, '--path', 'straight'], ['--path needs --closed-loop']),
+]
+
+
+@pytest.mark.parametrize('args,words', CL_BAD, ids=[' '.join(map(str, a[2:])) for a, _ in CL_BAD])
+def test_closed_loop_bad_input(capsys, args, words):
+    rc, out, err = run(capsys, *args)
+    assert rc == 2 and out == '' and 'Traceback' not in err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith('merlin tune: error: '), err
+    for w in words:
+        assert w in lines[0], (w, lines[0])
+
+
+def test_subprocess_closed_loop_json():
+    p = merlin('--delay', T8, '--closed-loop', '--model', 'linear', '--k', 0.3, '--json')
+    assert p.returncode == 0 and p.stderr == '', p.stderr
+    rep = one_json(p.stdout)
+    assert rep['decay_closed_loop'] == pytest.approx(rep['decay_linear'], rel=0.02)

@@ -1,0 +1,141 @@
+"""The step protocol's rules (merlin.lockstep), without DDS: arrival order never matters."""
+import itertools
+import random
+
+import pytest
+
+from merlin.lockstep import (WATCHDOG, AckedInput, AnswerTracker, DirectInput, StepGate,
+                             next_step_ns, step_ns)
+
+TS = 0.1
+
+
+def test_step_stamps_are_the_sim_s_k_times_ts_in_integer_nanoseconds():
+    assert step_ns(3, 0.1) == 300_000_000          # 3 * 0.1 = 0.30000000000000004 s
+    assert [next_step_ns(step_ns(k, TS), TS) for k in range(1000)] == \
+        [step_ns(k + 1, TS) for k in range(1000)]
+    assert next_step_ns(step_ns(599, 0.01), 0.01) == step_ns(600, 0.01)
+
+
+def _acked_events(steps, released):
+    """Events a follower sees for ``steps`` steps when its buffer releases ``released[k]``
+    messages at step k: (kind, step, payload)."""
+    ev, seq = [], 0
+    for k in range(steps):
+        ev.append(('own', k, f'own{k}'))
+        msgs = []
+        for _ in range(released[k]):
+            seq += 1
+            msgs.append(('data', k, f'm{seq}'))
+        ev += msgs + [('ack', k, seq)]
+    return ev
+
+
+def _run(events, acked=True):
+    inp = AckedInput('leader') if acked else DirectInput('leader')
+    gate = StepGate([inp])
+    out = []
+    for kind, k, payload in events:
+        if kind == 'own':
+            gate.on_own(step_ns(k, TS), payload)
+        elif kind == 'data':
+            if acked:
+                inp.on_data(payload)
+            else:
+                inp.on_data(step_ns(k, TS), payload)
+        else:
+            inp.on_ack(step_ns(k, TS), payload, '/r/delay_buffer')
+        out += [(t, own, tuple(ins['leader'])) for t, own, ins in gate.ready_steps()]
+    return out, gate
+
+
+def _shuffle_across_writers(events, rng):
+    """Any interleaving that keeps each writer's own order (DDS orders per writer only)."""
+    streams = {}
+    for e in events:
+        streams.setdefault('own' if e[0] == 'own' else e[0], []).append(e)
+    order = [w for w, s in streams.items() for _ in s]
+    rng.shuffle(order)
+    pos = {w: 0 for w in streams}
+    out = []
+    for w in order:
+        out.append(streams[w][pos[w]])
+        pos[w] += 1
+    return out
+
+
+def test_every_step_gets_exactly_the_messages_its_ack_announces_in_any_arrival_order():
+    released = [0, 0, 1, 2, 0, 1, 3, 1, 0, 1]
+    events = _acked_events(len(released), released)
+    want, _ = _run(events)
+    assert [len(m) for _, _, m in want] == released
+    assert [t for t, _, _ in want] == [step_ns(k, TS) for k in range(len(released))]
+    rng = random.Random(7)
+    for _ in range(300):
+        got, gate = _run(_shuffle_across_writers(events, rng))
+        assert got == want
+        assert gate.parked() is None
+
+
+def test_a_step_waits_for_the_ack_and_for_every_announced_message():
+    inp = AckedInput('leader')
+    gate = StepGate([inp])
+    gate.on_own(step_ns(0, TS), 'own0')
+    assert list(gate.ready_steps()) == [] and 'ack of t = 0.000 s' in gate.waiting_for()
+    inp.on_ack(step_ns(0, TS), 2, '/merlin4/delay_buffer')
+    assert list(gate.ready_steps()) == []
+    assert gate.waiting_for() == ('2 of 2 messages announced by /merlin4/delay_buffer for '
+                                  't = 0.000 s')
+    inp.on_data('a')
+    assert list(gate.ready_steps()) == []
+    inp.on_data('b')
+    inp.on_data('c')                        # already the next step's: not fed now
+    assert list(gate.ready_steps()) == [(0, 'own0', {'leader': ['a', 'b']})]
+    gate.on_own(step_ns(1, TS), 'own1')
+    inp.on_ack(step_ns(1, TS), 3)
+    assert list(gate.ready_steps()) == [(step_ns(1, TS), 'own1', {'leader': ['c']})]
+
+
+def test_a_direct_input_waits_for_the_message_of_the_same_stamp_and_drops_repeats():
+    events = list(itertools.chain.from_iterable(
+        [('own', k, f'own{k}'), ('data', k, f'lead{k}')] for k in range(5)))
+    want, _ = _run(events, acked=False)
+    assert want == [(step_ns(k, TS), f'own{k}', (f'lead{k}',)) for k in range(5)]
+    inp = DirectInput('leader')
+    gate = StepGate([inp])
+    gate.on_own(0, 'own0')
+    gate.on_own(0, 'own0 again')             # the sim's resend of step 0
+    inp.on_data(0, 'lead0')
+    inp.on_data(0, 'lead0 again')
+    assert list(gate.ready_steps()) == [(0, 'own0', {'leader': ['lead0']})]
+    assert gate.own_duplicates == 1 and inp.duplicates == 1
+
+
+def test_the_sim_counts_only_answers_stamped_like_the_step_never_a_watchdog_stop():
+    a = AnswerTracker(['r1', 'r2'])
+    a.start(step_ns(4, TS))
+    assert not a.on_command('r1', step_ns(4, TS), WATCHDOG, None)
+    assert not a.on_command('r1', step_ns(3, TS), 'base_link', None)      # late
+    assert not a.on_command('r1', step_ns(5, TS), 'base_link', None)      # early
+    assert a.missing() == ['r1', 'r2'] and not a.complete()
+    assert a.on_command('r1', step_ns(4, TS), 'base_link', None)
+    assert not a.on_command('r1', step_ns(4, TS), 'base_link', None)      # once only
+    assert a.missing() == ['r2']
+    assert a.on_command('r2', step_ns(4, TS), 'base_link', None) and a.complete()
+    assert a.counts == {'answers': 2, 'watchdog_commands': 1, 'late_answers': 1,
+                        'early_answers': 1}
+    a.start(step_ns(5, TS))
+    a.drop('r2')
+    assert a.missing() == ['r1']
+
+
+@pytest.mark.parametrize('released_first', [0, 1])
+def test_acks_of_steps_already_computed_are_forgotten(released_first):
+    inp = AckedInput('leader')
+    inp.on_ack(step_ns(0, TS), released_first)
+    inp.on_ack(step_ns(1, TS), released_first)
+    for _ in range(released_first):
+        inp.on_data('x')
+    assert inp.ready(step_ns(1, TS))
+    inp.take(step_ns(1, TS))
+    assert inp.acks == {}

@@ -1,0 +1,266 @@
+"""The lockstep over real DDS equals the offline simulator exactly (docs/lockstep.md).
+
+Every test runs ``merlin scenario`` with real node processes and checks, in
+this order:
+
+1. the sim's counters: no lockstep timeout, no dropped robot, no late or
+   early answer (a watchdog stop is counted and never an answer);
+2. every summary figure (mean and std of rho and alpha after settling, per
+   follower) equals ``--offline`` to 1e-9 m and rad, with the same sample
+   counts and the same follower counters;
+3. from the MCAP recording: at every step, the stamp of the leader data the
+   follower used and the delay it measured equal the offline simulator's.
+
+The tolerance 1e-9 is far below one step of different data (a leader
+message one step late moves rho by ~1e-3 m or more); identical data give
+agreement to ~1e-15.  On failure the message ends with the tails of the
+logs of the run's nodes.
+"""
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+rclpy = pytest.importorskip('rclpy')
+pytestmark = pytest.mark.ros
+
+EXACT = 1e-9                        # [m], [rad]
+SHIPPED = ['v_formation', 'no_delay', 'uncompensated', 'p_type', 'merlin_experiment']
+
+
+def _children(pid):
+    """``{pid: cmdline}`` of the direct children of ``pid``."""
+    out = {}
+    for d in os.listdir('/proc'):
+        if not d.isdigit():
+            continue
+        try:
+            with open(f'/proc/{d}/stat') as f:
+                ppid = int(f.read().rsplit(')', 1)[1].split()[1])
+            if ppid == pid:
+                with open(f'/proc/{d}/cmdline', 'rb') as f:
+                    out[int(d)] = f.read().replace(b'\0', b' ').decode()
+        except (OSError, IndexError, ValueError):
+            continue
+    return out
+
+
+def _alive(pid):
+    try:
+        with open(f'/proc/{pid}/stat') as f:
+            return f.read().rsplit(')', 1)[1].split()[0] != 'Z'
+    except OSError:
+        return False
+
+
+def log_tails(out, n=8):
+    logs = sorted((Path(out) / 'logs').glob('*.log'))
+    return '\n'.join(f'--- {p.name} ---\n' + '\n'.join(
+        p.read_text(errors='replace').splitlines()[-n:]) for p in logs)
+
+
+class Run:
+    """One ``merlin scenario`` run; ``actions`` are ``(t_sim, fn(children))`` fired once."""
+
+    def __init__(self, tmp_path, scenario, *args, actions=()):
+        self.out = tmp_path / 'run'
+        self.cmd = [sys.executable, '-m', 'merlin', 'scenario', scenario, '--json', '--no-plot',
+                    '--out', str(self.out), *args]
+        self.actions = list(actions)
+        self.fired = []
+        self.stderr = []
+
+    def __enter__(self):
+        self.proc = subprocess.Popen(self.cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                     text=True)
+        self.kids = {}
+        self.out_chunks = []
+        self.watcher = threading.Thread(target=self._watch, daemon=True)
+        self.watcher.start()
+        # stdout in a thread of its own: communicate() would also read stderr, which is
+        # the watcher's
+        self.reader = threading.Thread(target=lambda: self.out_chunks.append(
+            self.proc.stdout.read()), daemon=True)
+        self.reader.start()
+        return self
+
+    def _watch(self):
+        for line in self.proc.stderr:
+            self.stderr.append(line)
+            m = re.search(r't =\s*([\d.]+) /', line)
+            if not m:
+                continue
+            self.kids.update(_children(self.proc.pid))
+            t = float(m.group(1))
+            for i, (t_fire, fn) in enumerate(self.actions):
+                if i not in self.fired and t >= t_fire:
+                    self.fired.append(i)
+                    fn(self)
+
+    def wait(self, timeout=400):
+        try:
+            self.proc.wait(timeout=timeout)
+        finally:
+            self.proc.kill()
+            self.proc.wait()
+            self.watcher.join(10)
+            self.reader.join(10)
+        self.stdout = ''.join(self.out_chunks)
+        return self.proc.returncode
+
+    def __exit__(self, *exc):
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait()
+        for pid in self.kids:            # a stopped node must not outlive the test
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except OSError:
+                pass
+
+    def pid(self, *needles):
+        return next(p for p, c in _children(self.proc.pid).items()
+                    if all(n in c for n in needles))
+
+    def explain(self, text):
+        return f'{text}\n{"".join(self.stderr)[-1500:]}\n{log_tails(self.out)}'
+
+
+def sim_counts(out):
+    for p in sorted((Path(out) / 'logs').glob('*.log')):
+        for line in p.read_text(errors='replace').splitlines():
+            if '[sim]: counts:' in line:
+                return {k: int(v) for k, v in re.findall(r'(\w+)=(\d+)', line.split('counts:')[1])}
+    raise AssertionError('the sim logged no counts')
+
+
+def assert_exact(run, scenario, duration=None, recorded=True, watchdog_ok=False):
+    from merlin_formation import scenario as S
+    from merlin_formation.offline import simulate
+    from merlin_formation.record import read_formation
+
+    assert run.proc.returncode == 0, run.explain(f'exit code {run.proc.returncode}')
+    try:
+        counts = sim_counts(run.out)
+        for key in ('lockstep_timeouts', 'dropped_robots', 'late_answers', 'early_answers'):
+            assert counts[key] == 0, (key, counts)
+        if not watchdog_ok:
+            assert counts['watchdog_commands'] == 0, counts
+        scn = S.load(scenario)
+        res = simulate(scn, duration)
+        steps = len(res.t)
+        assert counts['steps'] == steps - 1, counts
+        # every step was answered by every robot (the last step's answers may come
+        # after the sim stopped: nothing waits for them)
+        assert (steps - 1) * len(scn.robots) <= counts['answers'] <= steps * len(scn.robots)
+        got = json.loads(run.stdout)
+        want = res.summary(scn)['followers']
+        for f, w in want.items():
+            g = got['followers'][f]
+            assert g['samples'] == w['samples'], (f, g['samples'], w['samples'])
+            for key in ('rho_mean', 'rho_std', 'alpha_mean', 'alpha_std'):
+                assert abs(g[key] - w[key]) <= EXACT, (f, key, g[key], w[key])
+            for key, v in g['counts'].items():
+                if key in res.counts[f]:
+                    assert v == res.counts[f][key], (f, key, v, res.counts[f][key])
+        if recorded:
+            rows = read_formation(run.out / 'bag', list(want))
+            for f in want:
+                r = rows[f]
+                assert r.shape[0] == steps, (f, r.shape, steps)
+                assert np.array_equal(np.isnan(r[:, 1]), np.isnan(res.leader_t[f])), f
+                ok = ~np.isnan(r[:, 1])
+                assert np.max(np.abs(r[:, 0] - res.t)) <= EXACT, f
+                assert np.max(np.abs(r[ok, 1] - res.leader_t[f][ok]), initial=0.0) <= EXACT, f
+                assert np.max(np.abs(r[ok, 2] - res.delay[f][ok]), initial=0.0) <= EXACT, f
+    except AssertionError as exc:
+        raise AssertionError(run.explain(f'not exact: {exc}')) from None
+    return got
+
+
+@pytest.mark.parametrize('name', SHIPPED)
+def test_every_shipped_scenario_equals_offline_at_every_step(tmp_path, name):
+    with Run(tmp_path, name) as run:
+        run.wait()
+    assert_exact(run, name)
+
+
+@pytest.mark.parametrize('mode', [['--group-buffers', '2'], ['--compose'], ['--compose', '2']],
+                         ids=['group-buffers', 'compose', 'compose-2'])
+def test_grouped_and_composed_runs_equal_offline(tmp_path, mode):
+    with Run(tmp_path, 'v_formation', '--duration', '30', *mode) as run:
+        run.wait()
+    assert_exact(run, 'v_formation', 30.0)
+
+
+def test_equal_offline_beside_two_cpu_burning_processes(tmp_path):
+    burners = [subprocess.Popen([sys.executable, '-c', 'while True: pass'])
+               for _ in range(2)]
+    try:
+        with Run(tmp_path, 'p_type', '--duration', '40') as run:
+            run.wait()
+    finally:
+        for b in burners:
+            b.kill()
+            b.wait()
+    assert_exact(run, 'p_type', 40.0)
+
+
+def _freeze(*needles):
+    def fn(run):
+        pid = run.pid(*needles)
+        os.kill(pid, signal.SIGSTOP)
+        time.sleep(1.0)                    # [s] wall: everybody else must wait for it
+        os.kill(pid, signal.SIGCONT)
+    return fn
+
+
+def test_equal_offline_with_a_buffer_a_follower_and_the_sim_frozen_in_turn(tmp_path):
+    actions = [(5.0, _freeze('delay_buffer', '__ns:=/merlin4')),
+               (15.0, _freeze('follower', '__ns:=/merlin3')),
+               (25.0, _freeze(' sim ', '__node:=sim'))]
+    with Run(tmp_path, 'v_formation', '--duration', '40', actions=actions) as run:
+        run.wait()
+    assert run.fired == [0, 1, 2], run.explain('not every node was frozen')
+    # a follower whose odometry stopped for 1 s (frozen sim) sends a watchdog stop: it is
+    # counted and never taken as an answer, so the result stays exact
+    assert_exact(run, 'v_formation', 40.0, watchdog_ok=True)
+
+
+def test_a_silent_controller_fails_the_run_naming_it_and_the_step(tmp_path):
+    timeout = 2.0
+    frozen = {}
+
+    def stop_forever(run):
+        frozen['wall'] = time.time()
+        os.kill(run.pid('follower', '__ns:=/merlin4'), signal.SIGSTOP)
+
+    with Run(tmp_path, 'v_formation', '--lockstep-timeout', str(timeout),
+             actions=[(5.0, stop_forever)]) as run:
+        code = run.wait(timeout=120)
+        kids = dict(run.kids)
+    err = ''.join(run.stderr)
+    assert frozen, run.explain('the follower was never stopped')
+    assert code != 0, run.explain('the run did not fail')
+    m = re.search(r'lockstep step (\d+) \(t = ([\d.]+) s\): no answer within 2.0 s from '
+                  r'merlin4 \(published by /merlin4/follower\)', err)
+    assert m, run.explain('the failure does not name the node and the step')
+    assert 5.0 <= float(m.group(2)) <= 60.0
+    # the sim's log line says when it gave up (ROS log stamps are wall seconds)
+    line = next(ln for ln in (run.out / 'logs' / 'sim.log').read_text().splitlines()
+                if '[ERROR]' in ln and 'no answer within' in ln)
+    detected = float(re.search(r'\[(\d+\.\d+)\]', line).group(1))
+    assert detected - frozen['wall'] <= timeout + 1.0, (detected - frozen['wall'])
+    assert '--- log of merlin4_follower' in err              # its log tail is shown
+    end = time.monotonic() + 10
+    while time.monotonic() < end and any(_alive(p) for p in kids):
+        time.sleep(0.1)
+    assert not [c for p, c in kids.items() if _alive(p)]     # nothing left running
