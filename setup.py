@@ -1,4 +1,5 @@
-"""Build script for the ``merlin`` ament_python package.
+"""
+Build script for the ``merlin`` ament_python package.
 
 The executables below are the single list of programs.  Every one is an
 entry point of the private group ``merlin.executables``, through which the
@@ -15,8 +16,8 @@ installed:
   run) also gets the bare names, in ``lib/merlin`` (see ``setup.cfg``), so
   that ``ros2 run merlin <name>`` finds them.  That directory is not on PATH.
 """
-import sys
 from glob import glob
+import sys
 
 from setuptools import find_packages, setup
 

@@ -1,4 +1,5 @@
-"""MERLIN bridge: codec throughput, the refusal path, the bridge node's latencies and a flood.
+"""
+MERLIN bridge: codec throughput, the refusal path, the bridge node's latencies and a flood.
 
 Targets (issue "MERLIN bridge", issue 10 for the last two):
 
@@ -35,9 +36,9 @@ import tempfile
 import threading
 import time
 
-from merlin_bridge.link import PeerFilter, make_path
-from merlin_bridge.protocol import (AuthKey, CommandFlags, CommandFrame, HeartbeatFrame, Sender,
-                                    StateFrame, StreamFramer, decode, to_us)
+from merlin_bridge.link import make_path, PeerFilter
+from merlin_bridge.protocol import (AuthKey, CommandFlags, CommandFrame, decode, HeartbeatFrame,
+                                    Sender, StateFrame, StreamFramer, to_us)
 
 DOMAIN = int(os.environ.get('MERLIN_BENCH_DOMAIN', '59'))
 
@@ -84,7 +85,7 @@ def bench_codec(n):
 
 
 def bench_refusals(n):
-    """The station's receive path (peer, codec, direction, robot, stamp, window) per refusal."""
+    """Time the station's receive path (peer, codec, direction, robot, stamp, window) per refusal."""
     key = AuthKey(bytes(range(32)))
     now = [1_700_000_000.0]
     peer = ('127.0.0.1', 5601)
@@ -333,7 +334,7 @@ def bench_flood_capacity(seconds):
 
 
 def stamp_us(stamp):
-    """The microsecond timestamp a ``builtin_interfaces/Time`` was made from."""
+    """Return the microsecond timestamp a ``builtin_interfaces/Time`` was made from."""
     return stamp.sec * 1_000_000 + round(stamp.nanosec / 1000)
 
 
@@ -433,7 +434,7 @@ def bench_latency(samples, rate_hz):
 
 
 def main():
-    ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
+    ap = argparse.ArgumentParser(description=__doc__.strip().split('\n')[0])
     ap.add_argument('--frames', type=int, default=200_000, help='codec frames per run')
     ap.add_argument('--samples', type=int, default=2000, help='latency samples')
     ap.add_argument('--rate', type=float, default=100.0,

@@ -1,4 +1,5 @@
-"""Every follower mode on the same runs: the table of docs/modes.md (issue 12).
+"""
+Every follower mode on the same runs: the table of docs/modes.md (issue 12).
 
 One leader-follower link with the geometry of ``config/v_formation.yaml``'s
 first link (``rho_d = 2 m``, ``alpha_d = pi/4``, wheelbase 0.5 m, limits
@@ -42,12 +43,12 @@ import os
 import sys
 import time
 
-import numpy as np
-
 from merlin_formation import closed_loop as C
 from merlin_formation import gains as G
 from merlin_formation.delay import DelayConfig
 from merlin_formation.paths import LeaderPath
+
+import numpy as np
 
 T = 0.8          # [s] design delay bound
 

@@ -1,4 +1,5 @@
-"""Readiness analysis speed (issue 9, targets in README "Benchmarks").
+"""
+Readiness analysis speed (issue 9, targets in README "Benchmarks").
 
 For N_f = 6, 12 and 24 followers (the other parameters at the defaults of
 ``merlin readiness``: R = 1, l = 1, eps = 0.1, phi = 0, gamma = 0.1, T = 12,
@@ -20,9 +21,9 @@ import statistics
 import sys
 import time
 
-import numpy as np
-
 from merlin_convoy import readiness as R
+
+import numpy as np
 
 OPT_TARGET_S = {12: 5.0}
 

@@ -1,4 +1,5 @@
-"""Real-time factor, CPU and memory of whole scenarios over DDS, in every process mode.
+"""
+Real-time factor, CPU and memory of whole scenarios over DDS, in every process mode.
 
 Targets (issue "exact lockstep"): >= 8x real time with 1 leader + 4 followers
 and >= 3x with 1 leader + 20 followers (no recording), median of 3 runs, each
@@ -26,16 +27,16 @@ import argparse
 import json
 import math
 import os
+from pathlib import Path
 import statistics
 import subprocess
 import sys
 import tempfile
-from pathlib import Path
-
-import yaml
 
 from merlin_formation import scenario as S
 from merlin_formation.offline import simulate
+
+import yaml
 
 
 def tree_20(path):

@@ -1,4 +1,5 @@
-"""Delay-stability toolkit speed (issue 3, targets in README "Benchmarks").
+"""
+Delay-stability toolkit speed (issue 3, targets in README "Benchmarks").
 
 * rightmost root of (3.21) at one ``(k, d, T)`` point: median <= 1 ms
   (:func:`merlin_formation.stability.rightmost_root`, what ``merlin tune``
@@ -20,10 +21,10 @@ import statistics
 import sys
 import time
 
-import numpy as np
-
 from merlin_formation import gains
 from merlin_formation import stability as S
+
+import numpy as np
 
 E2 = math.exp(-2.0)
 

@@ -9,7 +9,7 @@
     bind_address: 0.0.0.0
     bind_port: 5601
     peer_address: 127.0.0.1     # the station running the bridge
-    peer_port: 5600             # 0 = answer whoever sent the last accepted frame
+    peer_port: 5600             # 0 only with learn_peer: true (answer the last good sender)
     serial_device: /dev/ttyUSB0 # transport: serial only
     baud: 115200
     robot_id: 1

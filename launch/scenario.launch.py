@@ -1,4 +1,5 @@
-"""Start any merlin scenario on a ROS install: every node in its own process.
+"""
+Start any merlin scenario on a ROS install: every node in its own process.
 
     ros2 launch merlin scenario.launch.py scenario:=v_formation
     ros2 launch merlin scenario.launch.py scenario:=/path/to/my_robots.yaml

@@ -1,4 +1,5 @@
-"""``merlin <name> [args]``: run a merlin executable without ros2cli.
+"""
+``merlin <name> [args]``: run a merlin executable without ros2cli.
 
 On a ROS install users type ``ros2 run merlin <name> --ros-args ...``.  PyPI
 has no ros2cli, so in a venv ``merlin <name> --ros-args ...`` runs the very
@@ -8,10 +9,10 @@ scripts with bare names exist only under ``lib/merlin`` of a ROS install,
 never in a venv's ``bin/``, where ``echo`` or ``test`` would shadow system
 commands.)
 """
+from importlib import metadata
 import os
 import signal
 import sys
-from importlib import metadata
 
 DIST = 'merlin'
 #: Entry-point group that lists every merlin executable (see ``setup.py``).
@@ -38,7 +39,8 @@ def _usage(progs):
 
 
 def die_with_parent():
-    """Stop (SIGINT: a clean shutdown) when the starting runner dies, even by SIGKILL.
+    """
+    Stop (SIGINT: a clean shutdown) when the starting runner dies, even by SIGKILL.
 
     Only for processes started with :data:`PARENT_ENV` set, and only on
     Linux (``prctl(PR_SET_PDEATHSIG)``); elsewhere this does nothing.  A

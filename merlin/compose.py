@@ -1,8 +1,9 @@
-"""``compose``: several merlin nodes in one process and one executor.
+r"""
+``compose``: several merlin nodes in one process and one executor.
 
 The way a ROS 2 component container runs components, but for rclpy nodes:
 
-    merlin compose --node follower --ros-args -r __ns:=/merlin2 --params-file f.yaml \\
+    merlin compose --node follower --ros-args -r __ns:=/merlin2 --params-file f.yaml \
                    --node delay_buffer --ros-args -r __ns:=/merlin2 -r input:=/merlin1/odom ...
 
 Each ``--node EXECUTABLE ARGS...`` is one node with its own arguments (its
@@ -24,7 +25,8 @@ COMPOSABLE = {
 
 
 def parse(argv):
-    """``[(executable, [args...]), ...]`` from ``--node EXE ARGS... --node ...``.
+    """
+    Split ``--node EXE ARGS... --node ...`` into ``[(executable, [args...]), ...]``.
 
     Raises ``ValueError`` naming the problem.
     """

@@ -1,4 +1,5 @@
-"""``merlin echo TOPIC``: print a topic's messages as YAML, like ``ros2 topic echo``.
+"""
+``merlin echo TOPIC``: print a topic's messages as YAML, like ``ros2 topic echo``.
 
 PyPI has no ros2cli, so in a venv this is how users watch ``/merlin2/formation``
 or ``/merlin2/odom``.  On a ROS install, ``ros2 topic echo`` does the same.
@@ -28,7 +29,8 @@ _FIELD = re.compile(r'([A-Za-z_]\w*)((?:\[\d+\])*)')
 
 
 def to_plain(msg, no_arr=False):
-    """A ROS message as nested dicts/lists/scalars, in field order (``ros2 topic echo`` style).
+    """
+    Convert a ROS message to nested dicts/lists/scalars, in field order (``ros2 topic echo``).
 
     A single ``byte`` field (``DiagnosticStatus.level``) is a number, not a
     one-element list: rclpy hands it over as ``bytes`` of length 1.
@@ -52,7 +54,7 @@ _SCALAR_BYTE = ('octet', 'byte')
 
 
 def _byte(value):
-    """A scalar ``byte`` field as an int (rclpy: ``bytes`` of length 1)."""
+    """Return a scalar ``byte`` field as an int (rclpy: ``bytes`` of length 1)."""
     if isinstance(value, (bytes, bytearray)) and len(value) == 1:
         return value[0]
     return value
@@ -68,9 +70,13 @@ def elide(plain):
 
 
 def view(msg, field=None, no_arr=False):
-    """What ``merlin echo`` prints for ``msg``: the ``field`` (selected from the whole
-    message, so ``--field status[0].values --no-arr`` works) with the arrays *inside* it
-    elided by ``no_arr``; a selected array itself is kept, its elements elided."""
+    """
+    Return what ``merlin echo`` prints for ``msg``.
+
+    That is the ``field`` (selected from the whole message, so ``--field
+    status[0].values --no-arr`` works) with the arrays *inside* it elided by
+    ``no_arr``; a selected array itself is kept, its elements elided.
+    """
     if not field:
         return to_plain(msg, no_arr)
     part = select(to_plain(msg), field)
@@ -80,7 +86,11 @@ def view(msg, field=None, no_arr=False):
 
 
 def select(plain, path):
-    """The part of ``plain`` named by ``path`` (``status[0].values``); KeyError names the step."""
+    """
+    Return the part of ``plain`` named by ``path`` (``status[0].values``).
+
+    A KeyError names the step.
+    """
     for part in path.split('.'):
         m = _FIELD.fullmatch(part)
         if m is None or not isinstance(plain, dict) or m.group(1) not in plain:

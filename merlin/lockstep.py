@@ -1,4 +1,5 @@
-"""The lockstep step protocol (docs/lockstep.md), shared by the sim, the sources and controllers.
+"""
+The lockstep step protocol (docs/lockstep.md), shared by the sim, the sources and controllers.
 
 Pure logic, no rclpy: the nodes convert messages and call these classes, so
 the rules live in one place and are tested without DDS.
@@ -28,6 +29,7 @@ controller
 
 Stamps are compared as integer nanoseconds (:func:`step_ns`), the way they
 travel in ``builtin_interfaces/Time``, never as floats.
+
 """
 from collections import deque
 
@@ -41,7 +43,8 @@ WATCHDOG = 'watchdog'
 
 
 def step_ns(k, ts):
-    """Stamp of step ``k`` with period ``ts`` [s], in integer nanoseconds.
+    """
+    Stamp of step ``k`` with period ``ts`` [s], in integer nanoseconds.
 
     The sim, the sources and the offline simulator all derive the step time
     as ``k * ts`` [s]; this is that time as it travels on the wire.
@@ -50,7 +53,8 @@ def step_ns(k, ts):
 
 
 def step_time(k, ts):
-    """Time of step ``k`` [s] as every node reads it from a stamp (``sec + nanosec * 1e-9``).
+    """
+    Time of step ``k`` [s] as every node reads it from a stamp (``sec + nanosec * 1e-9``).
 
     The offline simulator uses this, not ``k * ts``, so that it computes
     with the very floats the nodes compute with (a tie between two release
@@ -71,7 +75,8 @@ def next_step_ns(t_ns, ts):
 
 
 class AckedInput:
-    """One acked input of a controller: data messages and the source's acks.
+    """
+    One acked input of a controller: data messages and the source's acks.
 
     Messages from one DDS writer arrive in order, so the ``n``-th message
     received is the ``n``-th the source published; an ack announcing count
@@ -158,7 +163,8 @@ class DirectInput:
 
 
 class StepGate:
-    """A controller's gate: releases step ``k`` once all its inputs of ``t_k`` are there.
+    """
+    A controller's gate: releases step ``k`` once all its inputs of ``t_k`` are there.
 
     Parameters
     ----------
@@ -170,6 +176,7 @@ class StepGate:
     for every complete step, oldest first.  Own messages whose stamp is not
     newer than the newest one seen are duplicates (the sim's resends) and
     are counted, not used.
+
     """
 
     def __init__(self, inputs):
@@ -198,7 +205,7 @@ class StepGate:
             yield t_ns, own, {i.name: i.take(t_ns) for i in self.inputs}
 
     def waiting_for(self):
-        """What the oldest parked step waits for (one line), or ``''``."""
+        """Return what the oldest parked step waits for (one line), or ``''``."""
         t_ns = self.parked()
         if t_ns is None:
             return ''
@@ -206,7 +213,8 @@ class StepGate:
 
 
 class AnswerTracker:
-    """The sim's side: which controllers have answered the current step.
+    """
+    The sim's side: which controllers have answered the current step.
 
     Only a command stamped exactly like the step counts; a watchdog stop
     (``frame_id`` :data:`WATCHDOG`) never does.  ``counts`` says what was
@@ -261,16 +269,22 @@ OBSERVED_TOPIC = '/lockstep/observed'
 
 
 class ObserverProgress:
-    """An observer's side: the newest step every one of its streams has reached.
+    """
+    An observer's side: the newest step every one of its streams has reached.
 
     ``streams`` are names (topics); :meth:`on_stamp` records a stream's
     stamp [ns] and returns the new progress when it advanced by at least
-    ``every`` steps since the last report (else ``None``).
+    ``every`` steps since the last report (else ``None``).  A stream more
+    than ``dead_after`` steps behind the newest one has stopped (a robot the
+    sim dropped, see ``lockstep_drop_after``) and no longer holds progress
+    back; in lockstep a live stream is never more than a step or two behind
+    the others, and ``dead_after`` must stay below the sim's window.
     """
 
-    def __init__(self, streams, ts, every=5):
+    def __init__(self, streams, ts, every=5, dead_after=12):
         self.newest = {s: None for s in streams}
         self.every_ns = step_ns(every, ts)
+        self.dead_ns = step_ns(dead_after, ts)
         self.reported = None
 
     def on_stamp(self, stream, t_ns):
@@ -280,7 +294,7 @@ class ObserverProgress:
         self.newest[stream] = t_ns
         if any(v is None for v in self.newest.values()):
             return None
-        p = min(self.newest.values())
+        p = self._progress()
         if self.reported is None or p - self.reported >= self.every_ns:
             self.reported = p
             return p
@@ -290,7 +304,11 @@ class ObserverProgress:
         """Progress now, to report once at the end (``None`` before every stream spoke)."""
         if any(v is None for v in self.newest.values()):
             return None
-        return min(self.newest.values())
+        return self._progress()
+
+    def _progress(self):
+        top = max(self.newest.values())
+        return min(v for v in self.newest.values() if v >= top - self.dead_ns)
 
 
 class ObserverWindow:

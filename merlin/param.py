@@ -1,4 +1,5 @@
-"""``merlin param get|set|list|describe``: the venv's stand-in for ``ros2 param``.
+"""
+``merlin param get|set|list|describe``: the venv's stand-in for ``ros2 param``.
 
 PyPI has no ros2cli, so in a venv this is how users read and change a running
 node's parameters.  On a ROS install ``ros2 param`` does the same; the verbs,
@@ -56,7 +57,7 @@ def node_names(node):
 
 
 def wait_for_node(node, name, timeout):
-    """True once ``name`` is on the graph; spins discovery for at most ``timeout`` s."""
+    """Wait until ``name`` is on the graph (True), spinning discovery for at most ``timeout`` s."""
     import rclpy
     end = time.monotonic() + timeout
     while True:
@@ -98,7 +99,7 @@ def type_name(t):
 
 
 def describe_lines(descriptor):
-    """The lines ``ros2 param describe`` prints for one ParameterDescriptor."""
+    """Return the lines ``ros2 param describe`` prints for one ParameterDescriptor."""
     lines = [f'Parameter name: {descriptor.name}', f'  Type: {type_name(descriptor.type)}']
     if descriptor.description:
         lines.append(f'  Description: {descriptor.description}')

@@ -1,4 +1,5 @@
-"""Glue shared by every merlin node: start-up, parameters, message conversion.
+"""
+Glue shared by every merlin node: start-up, parameters, message conversion.
 
 Nodes stay thin adapters: they declare parameters through :func:`declare`,
 convert messages with the functions here and call the pure libraries.
@@ -11,14 +12,14 @@ import socket
 import sys
 import threading
 
-import rclpy
-import rclpy.exceptions
-import rclpy.signals
+from merlin_formation.model import State
+
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange,
                                 ParameterDescriptor, SetParametersResult)
+import rclpy
+import rclpy.exceptions
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-
-from merlin_formation.model import State
+import rclpy.signals
 
 
 class StartupError(Exception):
@@ -42,7 +43,8 @@ def node_options(argv):
 
 
 def run(node_factory, args=None, executor='single'):
-    """Run one node (or several) the demo_nodes_py way; return a process exit code.
+    """
+    Run one node (or several) the demo_nodes_py way; return a process exit code.
 
     ``node_factory()`` returns a node or a list of nodes that share the
     process and one SingleThreadedExecutor.  A :class:`StartupError` raised
@@ -114,8 +116,12 @@ def run(node_factory, args=None, executor='single'):
 
 
 def params_file_error(argv):
-    """One line naming the first ``--params-file`` of ``argv``'s ROS arguments that
-    cannot be read, or ``None`` (rcl's own error is a raw traceback)."""
+    """
+    Name the first unreadable ``--params-file`` of ``argv``'s ROS arguments.
+
+    Returns one line, or ``None`` when every file can be read (rcl's own
+    error is a raw traceback).
+    """
     ros = False
     items = list(argv or [])
     for i, a in enumerate(items):
@@ -161,7 +167,7 @@ def _rclpy_error():
 
 
 def rcl_error_line(exc):
-    """rcl's error text on one line, without its C source locations."""
+    """Put rcl's error text on one line, without its C source locations."""
     text = ' '.join(str(exc).split())
     return re.sub(r',? at /\S+:\d+', '', text)
 
@@ -172,7 +178,7 @@ _TYPE = re.compile(r"Trying to set parameter '([^']*)' to '(.*)' of type '(\w+)'
 
 
 def parameter_error_line(exc):
-    """rclpy's parameter exception ``exc`` as one line naming the parameter and the bound."""
+    """Write rclpy's parameter exception ``exc`` as one line naming the parameter and the bound."""
     text = ' '.join(str(exc).split())
     m = _RANGE.search(text)
     if m:
@@ -188,7 +194,8 @@ def parameter_error_line(exc):
 
 
 class _StopOnSignal:
-    """SIGINT / SIGTERM complete :attr:`future` (ending the spin) instead of the context.
+    """
+    SIGINT / SIGTERM complete :attr:`future` (ending the spin) instead of the context.
 
     Python runs signal handlers only between bytecodes, and the executor
     waits inside rcl.  So the signal's wake-up byte (``signal.set_wakeup_fd``)
@@ -267,7 +274,8 @@ _TYPE_OF = {float: 'double', int: 'integer', bool: 'bool', str: 'string'}
 
 def declare(node, name, default, description, unit=None, low=None, high=None,
             choices=None, read_only=False):
-    """Declare a parameter with a descriptor carrying description, unit and range.
+    """
+    Declare a parameter with a descriptor carrying description, unit and range.
 
     The range in the descriptor lets ``ros2 param describe`` show it; the
     node's own pure validator is still the one that refuses bad values.
@@ -292,7 +300,7 @@ def refuse_live_changes(node, what):
 
 
 def params_dict(node, names):
-    """Current values of ``names`` as a plain dict."""
+    """Return the current values of ``names`` as a plain dict."""
     return {n: node.get_parameter(n).value for n in names}
 
 
@@ -356,14 +364,15 @@ def declare_table(node, table):
 
 
 def updated(node, table, changes):
-    """Current values of ``table``'s parameters with the pending ``changes`` applied."""
+    """Return the current values of ``table``'s parameters with the pending ``changes`` applied."""
     values = params_dict(node, [p.name for p in table])
     values.update({c.name: c.value for c in changes if c.name in values})
     return values
 
 
 def diag_status(name, level, message, values, hardware_id=''):
-    """A ``diagnostic_msgs/DiagnosticStatus`` with ``values`` as key/value strings.
+    """
+    Build a ``diagnostic_msgs/DiagnosticStatus`` with ``values`` as key/value strings.
 
     Floats are written with ``repr`` so that readers get full precision back.
     """
@@ -387,7 +396,8 @@ def diag_array(t, statuses):
 
 
 class DiagReport:
-    """One reusable ``DiagnosticArray`` with a single status, updated in place.
+    """
+    One reusable ``DiagnosticArray`` with a single status, updated in place.
 
     Cheaper than building a fresh message per control step (the key/value
     objects are kept; only their strings change).
@@ -429,8 +439,11 @@ def diag_values(status):
 
 
 def lockstep_qos(depth=50):
-    """QoS of a lockstep source's data and acks: reliable, transient local (late joiners
-    get what they missed; docs/lockstep.md)."""
+    """
+    Return the QoS of a lockstep source's data and acks.
+
+    Reliable, transient local: late joiners get what they missed (docs/lockstep.md).
+    """
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
     return QoSProfile(depth=depth, reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -466,7 +479,8 @@ def _ros_args(argv):
 
 
 def shared_section(key):
-    """A params-file key that names no node (its last token is a wildcard: ``/**``, ``/**/*``).
+    """
+    Tell a params-file key that names no node (last token a wildcard: ``/**``, ``/**/*``).
 
     Such a section is meant for several nodes, so a node ignores the keys it
     does not use without a warning.
@@ -501,7 +515,8 @@ def _flat_names(d, prefix=''):
 
 
 def undeclared_overrides(node, argv):
-    """Overrides rclpy handed ``node`` (``-p`` and params files) that it did not declare.
+    """
+    Return the overrides rclpy handed ``node`` (``-p``, params files) that it did not declare.
 
     Keys of shared sections (``/**``, ``/**/*``) are exempt: they are meant
     for several nodes.  ``argv`` are the node's ROS arguments (to tell the
@@ -513,7 +528,8 @@ def undeclared_overrides(node, argv):
 
 
 def warn_undeclared(node, argv=None):
-    """Warn once at start about node-specific overrides ``node`` does not declare.
+    """
+    Warn once at start about node-specific overrides ``node`` does not declare.
 
     :func:`run` calls this for every node it starts, after the node
     declared its parameters.  ``argv`` (default: the arguments :func:`run`
@@ -548,7 +564,8 @@ def clock_publishers(node):
 
 
 class SimTimeCheck:
-    """Warn once when a ``/clock`` publisher exists but ``use_sim_time`` is false.
+    """
+    Warn once when a ``/clock`` publisher exists but ``use_sim_time`` is false.
 
     For nodes that need sim time (they compare a simulation's stamps with
     their node clock: on wall time a delay buffer releases at once, the

@@ -1,8 +1,9 @@
-"""``merlin topic list|pub|echo``: the venv's stand-in for ``ros2 topic``.
+r"""
+``merlin topic list|pub|echo``: the venv's stand-in for ``ros2 topic``.
 
     merlin topic list                       # topic names, like ros2 topic list
     merlin topic list -t                    # with types: /merlin2/odom [nav_msgs/msg/Odometry]
-    merlin topic pub /merlin1/cmd_vel geometry_msgs/msg/TwistStamped \\
+    merlin topic pub /merlin1/cmd_vel geometry_msgs/msg/TwistStamped \
         "{header: {stamp: now}, twist: {linear: {x: 0.3}}}" --once
     merlin topic echo /merlin2/formation    # the same program as ``merlin echo``
 
@@ -17,16 +18,17 @@ import argparse
 import sys
 import time
 
-import yaml
-
 from merlin import echo
 from merlin.param import split_ros_args
+
+import yaml
 
 PROG = 'merlin topic'
 
 
 def fill(msg, values, path='', now=None):
-    """Set the fields of ROS message ``msg`` from the plain ``values`` (dict); return ``msg``.
+    """
+    Set the fields of ROS message ``msg`` from the plain ``values`` (dict); return ``msg``.
 
     ``ValueError`` names the field (``twist.linear.q``) and what was wrong.
     ``now`` is a ``builtin_interfaces/Time`` used for the string ``'now'``.
@@ -77,7 +79,8 @@ _INT_BITS = {'int8': (True, 8), 'uint8': (False, 8), 'int16': (True, 16), 'uint1
 
 
 def _scalar(kind, value, where):
-    """``value`` checked against the ROS field type ``kind``; ValueError names the field.
+    """
+    ``value`` checked against the ROS field type ``kind``; ValueError names the field.
 
     (rclpy only checks field types when ``ROS_PYTHON_CHECK_FIELDS`` is set.)
     """

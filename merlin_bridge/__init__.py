@@ -1,4 +1,5 @@
-"""MERLIN protocol v2 bridge: codec, transports, robot emulator (``docs/protocol.md``).
+"""
+MERLIN protocol v2 bridge: codec, transports, robot emulator (``docs/protocol.md``).
 
 Layers, each importable on its own:
 

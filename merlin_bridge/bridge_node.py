@@ -1,4 +1,5 @@
-"""``bridge``: one MERLIN robot <-> ROS 2, over protocol v2 (UDP or serial).
+"""
+``bridge``: one MERLIN robot <-> ROS 2, over protocol v2 (UDP or serial).
 
 One per robot, on the robot's embedded PC or on the control station.
 
@@ -24,17 +25,18 @@ The logic lives in :mod:`merlin_bridge.station` and the codec in
 :mod:`merlin_bridge.protocol`; this module only wires them to ROS.
 """
 from geometry_msgs.msg import TwistStamped
-from nav_msgs.msg import Odometry
-from rclpy.node import Node
-from std_msgs.msg import Bool
 
 from merlin.ros_util import now_sec, run, stamp_to_sec, state_to_odom
 from merlin_bridge import params
-from merlin_bridge.protocol import (CommandFrame, EstopFrame, HeartbeatFrame, LinkMonitor,
-                                    ProtocolError, StateFlags, StateFrame, from_us, to_us)
+from merlin_bridge.protocol import (CommandFrame, EstopFrame, from_us, HeartbeatFrame, LinkMonitor,
+                                    ProtocolError, StateFlags, StateFrame, to_us)
 from merlin_bridge.ros_link import Endpoint
-from merlin_bridge.station import ESTOP, HEARTBEAT, STOP, Station
+from merlin_bridge.station import ESTOP, HEARTBEAT, Station, STOP
 from merlin_formation.model import State
+
+from nav_msgs.msg import Odometry
+from rclpy.node import Node
+from std_msgs.msg import Bool
 
 
 class BridgeNode(Node):

@@ -1,4 +1,5 @@
-"""A MERLIN robot in software: the model behind the ``robot_emulator`` node.
+"""
+A MERLIN robot in software: the model behind the ``robot_emulator`` node.
 
 Pure (no ROS, no sockets).  The robot follows the car-like kinematics
 (2.20) exactly between events (:func:`merlin_formation.model.step` is
@@ -18,7 +19,7 @@ as a STATE frame.
 from typing import NamedTuple
 
 from merlin_bridge.protocol import CommandFrame, EstopFrame, HeartbeatFrame, LinkMonitor, StateFlags
-from merlin_formation.model import State, saturate, step, yaw_rate
+from merlin_formation.model import saturate, State, step, yaw_rate
 
 
 class Sample(NamedTuple):
@@ -30,7 +31,8 @@ class Sample(NamedTuple):
 
 
 class RobotModel:
-    """Kinematics (2.20) with actuator limits (3.5), link-loss stop and e-stop.
+    """
+    Kinematics (2.20) with actuator limits (3.5), link-loss stop and e-stop.
 
     Parameters
     ----------
@@ -41,6 +43,7 @@ class RobotModel:
         [s] clock time of the initial state.
     x, y, theta : float
         Initial pose [m, m, rad].
+
     """
 
     def __init__(self, limits, link_timeout, t0, x=0.0, y=0.0, theta=0.0):
@@ -76,7 +79,7 @@ class RobotModel:
         self._link_up = True
 
     def command(self, now, v, beta):
-        """A COMMAND frame arrived at ``now``: apply ``(v, beta)`` clamped to (3.5)."""
+        """Take a COMMAND frame that arrived at ``now``: apply ``(v, beta)`` clamped to (3.5)."""
         self._frame_from_station(now)
         self.counts['commands'] += 1
         if self.estop:
@@ -87,11 +90,11 @@ class RobotModel:
         self.counts['commands_clamped'] += self.saturated
 
     def heartbeat(self, now):
-        """A HEARTBEAT arrived: the link is alive; the inputs do not change."""
+        """Take a HEARTBEAT: the link is alive; the inputs do not change."""
         self._frame_from_station(now)
 
     def emergency_stop(self, now, engage):
-        """An ESTOP frame arrived: engage (stop and ignore commands) or release."""
+        """Take an ESTOP frame: engage (stop and ignore commands) or release."""
         self._frame_from_station(now)
         if engage and not self.estop:
             self.counts['estops'] += 1

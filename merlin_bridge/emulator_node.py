@@ -1,4 +1,5 @@
-"""``robot_emulator``: a MERLIN robot in software, speaking protocol v2.
+"""
+``robot_emulator``: a MERLIN robot in software, speaking protocol v2.
 
 Over UDP, a serial device, or a new pty (``transport: pty``; its path is
 logged and published in the diagnostics as ``device``).  It samples the
@@ -12,13 +13,13 @@ HEARTBEAT and ESTOP frames from the station on arrival.  With the
 Diagnostics (``/diagnostics``) carry the local address or device, the
 link state and the counters.  See ``docs/bridge.md``.
 """
-from rclpy.node import Node
-
 from merlin.ros_util import now_sec, run
 from merlin_bridge import params
 from merlin_bridge.emulator import RobotModel
 from merlin_bridge.protocol import LinkMonitor, StateFrame, to_us
 from merlin_bridge.ros_link import Endpoint
+
+from rclpy.node import Node
 
 
 class EmulatorNode(Node):

@@ -1,4 +1,5 @@
-"""Hardware in the loop: run a scenario with some robots behind ``bridge`` + ``robot_emulator``.
+"""
+Hardware in the loop: run a scenario with some robots behind ``bridge`` + ``robot_emulator``.
 
     merlin hil uncompensated --robot merlin2
     merlin hil uncompensated --robot merlin2 --transport serial
@@ -28,16 +29,16 @@ measurement noise.  See ``docs/bridge.md``.
 """
 import argparse
 import copy
+from dataclasses import replace
 import json
 import math
+from pathlib import Path
 import sys
 import time
-from dataclasses import replace
-from pathlib import Path
-
-import yaml
 
 from merlin_formation import scenario as S
+
+import yaml
 
 #: HIL against offline, per follower, after the settling time (docs/bridge.md)
 TOLERANCE = {'rho_mean': 0.02,                    # [m]   |rho_mean(HIL) - rho_mean(offline)|
@@ -62,12 +63,12 @@ class HilError(ValueError):
 # -- the plan (pure) ---------------------------------------------------------------------------
 
 def robot_id(scn, robot):
-    """A robot's protocol id: its position in the scenario's robot list, from 1."""
+    """Return a robot's protocol id: its position in the scenario's robot list, from 1."""
     return scn.robots.index(robot) + 1
 
 
 def check_robots(scn, robots):
-    """The robots to emulate, checked (default: the first follower)."""
+    """Return the robots to emulate, checked (default: the first follower)."""
     if not robots:
         if not scn.links:
             raise HilError(f'{scn.path.name}: no follower to emulate (no links)')
@@ -90,7 +91,8 @@ def sim_sections(doc):
 
 
 def plan(scn, robots, transport, rate, summary_file, key_file=''):
-    """``(params doc, emulator specs, bridge spec maker, other specs, sim spec, expect)``.
+    """
+    ``(params doc, emulator specs, bridge spec maker, other specs, sim spec, expect)``.
 
     The params doc is the scenario with ``sim`` simulating only the robots
     not emulated; ``bridge_spec(robot, endpoint)`` makes a bridge's spec
@@ -109,9 +111,10 @@ def plan(scn, robots, transport, rate, summary_file, key_file=''):
     sim_params.update(robots=simulated, expect_subscribers=[expect[r] for r in simulated])
     sim = replace(sim, parameters=tuple(sim_params.items()))
     doc = copy.deepcopy(scn.doc)
-    # not '/**': every node reads it, and the sim's lockstep, duration and robots are the
-    # sim's alone
-    keys = [k for k in sim_sections(doc) if k != '/**'] or ['/**/sim']
+    # only the sim's own sections, not those every node reads ('/**', '/**/*'): the sim's
+    # lockstep, duration and robots are the sim's alone
+    keys = [k for k in sim_sections(doc)
+            if not S._key_matches(str(k), '/hil_probe/follower')] or ['/**/sim']
     for k in keys:
         # node-specific params-file keys beat -p: the sim's own sections say it too
         body = doc.setdefault(k, {}).setdefault('ros__parameters', {})
@@ -119,7 +122,7 @@ def plan(scn, robots, transport, rate, summary_file, key_file=''):
     lim = scn.limits
 
     def link_params(robot):
-        """What both ends of one robot's link share: id, geometry, limits (3.5), key."""
+        """Return what both ends of one robot's link share: id, geometry, limits (3.5), key."""
         return (('robot_id', robot_id(scn, robot)), ('wheelbase', lim.wheelbase),
                 ('v_max', lim.v_max), ('beta_max', lim.beta_max), ('key_file', key_file),
                 ('diagnostics_period', 0.5))
@@ -216,7 +219,7 @@ def parse_args(argv):
 
 
 def _watch_node():
-    """A node that follows ``/clock`` and keeps the newest status of every ``/diagnostics`` name."""
+    """Make a node that follows ``/clock`` and keeps the newest status of each ``/diagnostics`` name."""
     from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.node import Node
     from rosgraph_msgs.msg import Clock
@@ -335,7 +338,7 @@ def run_hil(scn, robots, a, out):
 
 
 def main(args=None):
-    """``main(args)`` as every merlin executable: ``args`` is argv, program name first."""
+    """Run ``merlin hil`` as every merlin executable: ``args`` is argv, program name first."""
     argv = list(sys.argv if args is None else args)[1:]
     if '--ros-args' in argv:             # ros2 run may append it; the runner takes none
         argv = argv[:argv.index('--ros-args')]

@@ -1,4 +1,5 @@
-"""The receive path of one end of a MERLIN link, with no sockets and no ROS.
+"""
+The receive path of one end of a MERLIN link, with no sockets and no ROS.
 
 What a node runs for every datagram or serial frame, in this order:
 
@@ -21,7 +22,8 @@ from merlin_bridge.protocol import LinkMonitor, Reason, Receiver
 
 
 class PeerFilter:
-    """Which UDP sources are the peer, and where to answer.
+    """
+    Which UDP sources are the peer, and where to answer.
 
     ``port = 0`` with ``learn = True``: any port of ``host`` is the peer,
     and replies go to the source of the newest *accepted* frame.  Learning
@@ -41,7 +43,7 @@ class PeerFilter:
         return source[0] == self.host and (self.learn or source[1] == self.port)
 
     def learned(self, source):
-        """A frame from ``source`` was accepted."""
+        """Record that a frame from ``source`` was accepted."""
         if self.learn:
             self.reply_to = (source[0], source[1])
 
@@ -50,7 +52,8 @@ class PeerFilter:
 
 
 class ReceivePath:
-    """Peer check, :class:`~merlin_bridge.protocol.Receiver`, link state, learnt peer.
+    """
+    Peer check, :class:`~merlin_bridge.protocol.Receiver`, link state, learnt peer.
 
     Parameters
     ----------
@@ -60,6 +63,7 @@ class ReceivePath:
         ``clock() -> now`` [s], read once per frame that reaches the decoder.
     peer : PeerFilter or None
         ``None`` for a byte stream (serial, pty): there is no source.
+
     """
 
     def __init__(self, receiver, link, clock, peer=None):
@@ -100,7 +104,8 @@ class ReceivePath:
 
 def make_path(robot_id, key, window, from_robot, types, max_clock_offset, clock,
               peer=None, link_timeout=0.5, not_before=None):
-    """A :class:`ReceivePath` as the nodes build it (times in seconds).
+    """
+    Build a :class:`ReceivePath` as the nodes do (times in seconds).
 
     ``not_before`` defaults to ``clock()`` now: frames stamped before the
     receiver started are refused.  A clock at 0 (simulated time before the

@@ -1,4 +1,5 @@
-"""Parameters of the ``bridge`` and ``robot_emulator`` nodes, and their checks.
+"""
+Parameters of the ``bridge`` and ``robot_emulator`` nodes, and their checks.
 
 Pure functions: a node runs its check at start (and refuses to start, with a
 message naming the value and the bound) and on every parameter change (and
@@ -111,7 +112,8 @@ def _check_link(p, table, choices, peer_port_min):
 
 
 def check_bridge(p):
-    """Error message naming the bad value and its bound, or ``None`` if ``p`` is valid.
+    """
+    Error message naming the bad value and its bound, or ``None`` if ``p`` is valid.
 
     ``p`` maps every name of :data:`BRIDGE` to its value.
     """
@@ -127,7 +129,8 @@ def check_bridge(p):
 
 
 def check_emulator(p):
-    """Error message naming the bad value and its bound, or ``None`` if ``p`` is valid.
+    """
+    Error message naming the bad value and its bound, or ``None`` if ``p`` is valid.
 
     ``p`` maps every name of :data:`EMULATOR` to its value.
     """

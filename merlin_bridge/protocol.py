@@ -1,4 +1,5 @@
-"""MERLIN protocol v2: frame codec, stream framer, authentication, replay window.
+"""
+MERLIN protocol v2: frame codec, stream framer, authentication, replay window.
 
 This module has no sockets and no ROS: bytes in, frames out (and back).
 The wire format is specified in ``docs/protocol.md``; the tables there and
@@ -29,13 +30,13 @@ message types, one frozen dataclass per frame type, ``parse`` and
 """
 import binascii
 import dataclasses
+from dataclasses import dataclass
 import enum
 import hmac
 import math
 import operator
 import os
 import struct
-from dataclasses import dataclass
 from typing import ClassVar
 
 VERSION = 2
@@ -136,7 +137,8 @@ KEY_LABELS = (b'MERLIN v2 station->robot', b'MERLIN v2 robot->station')
 
 
 class AuthKey:
-    """The shared HMAC-SHA256 key and the two direction keys derived from it.
+    """
+    The shared HMAC-SHA256 key and the two direction keys derived from it.
 
     ``K_dir = HMAC-SHA256(key, KEY_LABELS[dir])``: one key for the frames
     the station sends, another for the robot's, so that a tag made in one
@@ -163,7 +165,8 @@ class AuthKey:
 
 
 def check_key_file(path):
-    """Error message unless ``path`` belongs to the running user with mode 0600 or stricter.
+    """
+    Error message unless ``path`` belongs to the running user with mode 0600 or stricter.
 
     ``None`` when the file is private; the message names the path, what is
     wrong and the command that fixes it.
@@ -184,7 +187,8 @@ def check_key_file(path):
 
 
 def load_key(path, require_private=True):
-    """Read an :class:`AuthKey` from a file holding the key as hex digits.
+    """
+    Read an :class:`AuthKey` from a file holding the key as hex digits.
 
     The file holds at least 32 hex digits (16 bytes; 64 digits = 32 bytes are
     recommended), surrounding whitespace ignored.  With ``require_private``
@@ -212,7 +216,7 @@ def load_key(path, require_private=True):
 
 
 def key_file_is_private(path):
-    """``True`` unless group or others may read the key file."""
+    """Return ``True`` unless group or others may read the key file."""
     return not os.stat(path).st_mode & 0o077
 
 
@@ -241,7 +245,8 @@ _isfinite = math.isfinite
 
 
 class _Frame:
-    """Behaviour shared by the frame dataclasses.
+    """
+    Behaviour shared by the frame dataclasses.
 
     Header fields come first, in wire order: ``robot_id``, ``seq``,
     ``stamp_us`` [us]; the payload fields follow in wire order.  The
@@ -258,7 +263,8 @@ class _Frame:
     FLAGS: ClassVar = None
 
     def check(self):
-        """Raise :class:`ProtocolError` unless the field values are valid.
+        """
+        Raise :class:`ProtocolError` unless the field values are valid.
 
         :meth:`serialize` and :func:`decode` both run the same test,
         :meth:`_check`, on the tuple of field values.
@@ -267,7 +273,8 @@ class _Frame:
 
     @classmethod
     def _check(cls, values):
-        """Check a tuple of field values in wire order (see :meth:`check`).
+        """
+        Check a tuple of field values in wire order (see :meth:`check`).
 
         It checks what the wire format cannot: floats finite, no reserved
         flag bits.  The header integers are range-checked by their struct
@@ -295,7 +302,8 @@ class _Frame:
                                                           f'bits 0x{flags & ~allowed:04x}')
 
     def serialize(self, key=None, from_robot=None, version=VERSION):
-        """Encode to bytes; ``key`` (:class:`AuthKey`) appends the HMAC tag.
+        """
+        Encode to bytes; ``key`` (:class:`AuthKey`) appends the HMAC tag.
 
         ``from_robot`` sets the direction bit; ``None`` means the type's own
         direction (STATE: robot, COMMAND: station) and the station's for
@@ -339,7 +347,8 @@ class _Frame:
 
 
 def _mutable_twin(cls):
-    """A private mutable dataclass with the fields, hence the slot layout, of ``cls``.
+    """
+    Make a private mutable dataclass with the fields, hence the slot layout, of ``cls``.
 
     The frozen ``__init__`` goes through ``object.__setattr__`` once per
     field, which would dominate decoding.  :func:`decode` builds the twin
@@ -388,7 +397,8 @@ _COMMAND_FLAGS = int(CommandFlags.WATCHDOG | CommandFlags.CLAMPED)
 @_frame_type(MsgType.STATE, '6dH')
 @dataclass(frozen=True, slots=True)
 class StateFrame(_Frame):
-    """Robot -> station: measured state at ``stamp_us``.
+    """
+    Robot -> station: measured state at ``stamp_us``.
 
     ``x, y`` [m], ``theta`` [rad], ``v`` [m/s], ``beta`` [rad], ``omega``
     (yaw rate) [rad/s], ``flags``: :class:`StateFlags`.
@@ -413,7 +423,8 @@ class StateFrame(_Frame):
 @_frame_type(MsgType.COMMAND, '2dH')
 @dataclass(frozen=True, slots=True)
 class CommandFrame(_Frame):
-    """Station -> robot: drive at ``v`` [m/s] with steering angle ``beta`` [rad].
+    """
+    Station -> robot: drive at ``v`` [m/s] with steering angle ``beta`` [rad].
 
     ``flags``: :class:`CommandFlags`.
     """
@@ -468,7 +479,8 @@ del _cls
 
 
 def _layout(header):
-    """``(class, total length)`` announced by a header, or raise :class:`ProtocolError`.
+    """
+    ``(class, total length)`` announced by a header, or raise :class:`ProtocolError`.
 
     ``header`` holds at least :data:`HEADER_SIZE` bytes starting with the
     sync bytes.  Only the structural fields are read: version (2, or 1),
@@ -490,7 +502,8 @@ def _layout(header):
 
 
 def frame_from_robot(data):
-    """The direction bit of a decoded v2 frame's bytes: ``True`` if the robot sent it.
+    """
+    Return the direction bit of a decoded v2 frame's bytes: ``True`` if the robot sent it.
 
     ``None`` for a v1 frame, which has no direction bit.
     """
@@ -498,7 +511,8 @@ def frame_from_robot(data):
 
 
 def decode(data, key=None, from_robot=None):
-    """Decode one complete frame; raise :class:`ProtocolError` on bad input.
+    """
+    Decode one complete frame; raise :class:`ProtocolError` on bad input.
 
     ``key`` is an :class:`AuthKey` or ``None``.  With a key, only v2 frames
     with a valid tag are accepted (a v1 frame is ``bad_version``: no
@@ -571,7 +585,8 @@ def encode(frame, key=None, from_robot=None, version=VERSION):
 
 
 class StreamFramer:
-    """Cut a byte stream into candidate frames, resynchronising on the sync bytes.
+    """
+    Cut a byte stream into candidate frames, resynchronising on the sync bytes.
 
     :meth:`feed` returns the complete frames whose structure and CRC are
     valid, in stream order.  A candidate that fails is dropped and the search
@@ -648,7 +663,8 @@ SEQ_HALF = 1 << 31          # serial number arithmetic on the u32 seq (RFC 1982)
 
 
 class ReplayWindow:
-    """Sliding anti-replay window on the sequence number (RFC 4303 style).
+    """
+    Sliding anti-replay window on the sequence number (RFC 4303 style).
 
     Sequence numbers are compared in serial number arithmetic modulo 2**32
     (RFC 1982): ``seq`` is *ahead* of the newest accepted number
@@ -711,7 +727,8 @@ class ReplayWindow:
 
 
 class Receiver:
-    """Accept frames for one robot: codec, direction and type, robot id, timestamp, replay window.
+    """
+    Accept frames for one robot: codec, direction and type, robot id, timestamp, replay window.
 
     :meth:`accept` returns the frame or ``None``; every refusal is counted in
     :attr:`counts` under its :class:`Reason` value and described by
@@ -739,6 +756,7 @@ class Receiver:
         not applied to a frame given ``now_us = None`` (no clock yet).
     not_before_us : int
         [us] frames stamped earlier are ``STALE``.
+
     """
 
     def __init__(self, robot_id, key=None, window=64, from_robot=None, types=None,
@@ -755,7 +773,8 @@ class Receiver:
         self._last = None           # (reason, detail or a callable that makes it)
 
     def reject(self, reason, detail):
-        """Count a frame refused outside the codec (e.g. ``WRONG_PEER``).
+        """
+        Count a frame refused outside the codec (e.g. ``WRONG_PEER``).
 
         ``detail`` is a string or a callable making one when
         :attr:`last_error` is read: the refusal path builds no string.
@@ -766,7 +785,7 @@ class Receiver:
 
     @property
     def last_error(self):
-        """The newest refusal as a :class:`ProtocolError`, ``None`` before the first."""
+        """Return the newest refusal as a :class:`ProtocolError`, ``None`` before the first."""
         if self._last is None:
             return None
         reason, detail = self._last
@@ -775,7 +794,7 @@ class Receiver:
         return ProtocolError(reason, detail() if callable(detail) else detail)
 
     def accept(self, data, now_us=None):
-        """The frame in ``data`` received at ``now_us`` [us], or ``None`` (counted)."""
+        """Return the frame in ``data`` received at ``now_us`` [us], or ``None`` (counted)."""
         try:
             frame = decode(data, self.key, self.from_robot)
             if self.types is not None and type(frame) not in self.types:
@@ -810,7 +829,8 @@ class Receiver:
 
 
 class Sender:
-    """Number and encode the frames of one sender (one sequence counter).
+    """
+    Number and encode the frames of one sender (one sequence counter).
 
     ``from_robot``: the direction bit of every frame (``None``: each type's
     own, the station's for HEARTBEAT and ESTOP).
@@ -837,7 +857,8 @@ def check_robot_id(value):
 
 
 class LinkMonitor:
-    """Link supervision: the link is ``up`` while valid frames keep arriving.
+    """
+    Link supervision: the link is ``up`` while valid frames keep arriving.
 
     ``never`` before the first frame, ``up`` while the newest one is at most
     ``timeout`` [s] old, ``down`` after that.  Times are in seconds on any

@@ -1,4 +1,5 @@
-"""ROS glue shared by the ``bridge`` and ``robot_emulator`` nodes.
+"""
+ROS glue shared by the ``bridge`` and ``robot_emulator`` nodes.
 
 Helpers that :mod:`merlin.ros_util` does not have: declaring a whole
 parameter table with start-up and on-change validation, opening the key
@@ -9,18 +10,20 @@ status.
 import collections
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+
+from merlin.ros_util import declare, diag_array, diag_status, now_sec, set_result, StartupError
+from merlin_bridge.link import make_path
+from merlin_bridge.protocol import load_key, Sender
+from merlin_bridge.transport import open_transport, TransportError
+
 from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterValueException,
                               ParameterException)
 
-from merlin.ros_util import StartupError, declare, diag_array, diag_status, now_sec, set_result
-from merlin_bridge.link import make_path
-from merlin_bridge.protocol import Sender, load_key
-from merlin_bridge.transport import TransportError, open_transport
-
 
 class ParameterTable:
-    """Declare the parameters of ``table``; validate them at start and on every change.
+    """
+    Declare the parameters of ``table``; validate them at start and on every change.
 
     ``table`` rows are ``name: (default, description, unit, low, high)``
     (see :mod:`merlin_bridge.params`); ``check(values) -> error | None`` is
@@ -62,7 +65,8 @@ class ParameterTable:
 
 
 class Endpoint:
-    """What both nodes share: parameters, key, link, receive path, sender and diagnostics.
+    """
+    What both nodes share: parameters, key, link, receive path, sender and diagnostics.
 
     ``params`` is the :class:`ParameterTable`; ``path`` the
     :class:`~merlin_bridge.link.ReceivePath` (peer check, then
@@ -93,7 +97,8 @@ class Endpoint:
         self.handler_errors = 0
 
     def start(self, on_frame, on_diagnostics, in_reader_thread=False):
-        """Start reading: ``on_frame(frame, now)`` gets every accepted frame.
+        """
+        Start reading: ``on_frame(frame, now)`` gets every accepted frame.
 
         ``now`` is the node's clock on arrival.  By default ``on_frame`` runs
         in the executor thread (see :class:`Inbox`), so it may touch any
@@ -143,7 +148,8 @@ class Endpoint:
                 f'max_clock_offset {self.rx.max_offset_us * 1e-6:g} s')
 
     def publish_status(self, name, level, message, link, now, values):
-        """Publish this end's status: link and refusal counters, ``values``, transport counters.
+        """
+        Publish this end's status: link and refusal counters, ``values``, transport counters.
 
         ``link`` is the :class:`~merlin_bridge.protocol.LinkMonitor` of frames
         from the other end; ``level`` a :data:`LEVEL` key.
@@ -175,7 +181,8 @@ REFUSAL_LOG_PERIOD = 1.0     # [s] refused frames are logged at most this often,
 
 
 def load_key_file(path):
-    """The :class:`~merlin_bridge.protocol.AuthKey` in ``path``, ``None`` for ``''``.
+    """
+    Load the :class:`~merlin_bridge.protocol.AuthKey` in ``path``, ``None`` for ``''``.
 
     Refuses to start (:class:`StartupError`) on a missing or malformed
     file, and unless the file belongs to the running user with mode 0600
@@ -202,7 +209,8 @@ def open_link(p):
 
 
 class Inbox:
-    """Frames from a transport's reader thread, handled in the executor thread.
+    """
+    Frames from a transport's reader thread, handled in the executor thread.
 
     The reader thread calls :meth:`put`; a guard condition wakes the
     executor, which runs ``handler(data, source)`` for each queued frame in
@@ -229,5 +237,5 @@ LEVEL = {'ok': DiagnosticStatus.OK, 'warn': DiagnosticStatus.WARN,
 
 
 def wall_timer(node, period, callback):
-    """A timer on the steady clock: diagnostics keep coming while sim time stands still."""
+    """Make a timer on the steady clock: diagnostics keep coming while sim time stands still."""
     return node.create_timer(period, callback, clock=Clock(clock_type=ClockType.STEADY_TIME))

@@ -1,4 +1,5 @@
-"""Control-station side of a MERLIN link, as pure functions and small state machines.
+"""
+Control-station side of a MERLIN link, as pure functions and small state machines.
 
 The ``bridge`` node is a thin adapter around :class:`Station`: ``cmd_vel``
 samples go in, COMMAND / stop / HEARTBEAT decisions come out.  No ROS, no
@@ -24,7 +25,8 @@ STOP, HEARTBEAT, ESTOP = 'stop', 'heartbeat', 'estop'
 
 
 class Station:
-    """cmd_vel -> COMMAND conversion, stamp-age check, watchdog and heartbeat timing.
+    """
+    cmd_vel -> COMMAND conversion, stamp-age check, watchdog and heartbeat timing.
 
     Parameters
     ----------
@@ -40,6 +42,7 @@ class Station:
     v_eps : float
         [m/s] below this speed the steering angle is not observable from
         the yaw rate and the last one is kept.
+
     """
 
     def __init__(self, limits, cmd_timeout, max_cmd_age, heartbeat_period, v_eps=1e-3):
@@ -59,7 +62,8 @@ class Station:
         self.notice = None
 
     def on_cmd(self, now, stamp, v, omega):
-        """A ``cmd_vel`` sample: the :class:`Command` to send, or ``None`` if refused.
+        """
+        Take a ``cmd_vel`` sample: return the :class:`Command` to send, or ``None`` if refused.
 
         ``beta = atan(l omega / v)`` (Eq. (2.20) inverted), the last ``beta``
         kept at ``|v| < v_eps``; then both clamped to (3.5).  A non-finite
@@ -98,7 +102,8 @@ class Station:
         return Command(v_sat, beta_sat, flags)
 
     def tick(self, now):
-        """Periodic check: :data:`ESTOP`, :data:`STOP`, :data:`HEARTBEAT` or ``None``.
+        """
+        Periodic check: :data:`ESTOP`, :data:`STOP`, :data:`HEARTBEAT` or ``None``.
 
         While the emergency stop is engaged, it is repeated on every tick.
         While no fresh ``cmd_vel`` is there (none yet, or the newest older
@@ -123,7 +128,7 @@ class Station:
         return None
 
     def stop_command(self):
-        """The watchdog's stop: ``v = 0``, steering held."""
+        """Return the watchdog's stop: ``v = 0``, steering held."""
         return Command(0.0, self.beta_last, int(CommandFlags.WATCHDOG))
 
     def sent(self, now):

@@ -1,4 +1,5 @@
-"""Byte transports for MERLIN protocol v2: UDP datagrams, serial ports, ptys.
+"""
+Byte transports for MERLIN protocol v2: UDP datagrams, serial ports, ptys.
 
 No ROS and no mathematics here: a transport moves bytes.  Each one runs a
 reader thread that hands every received frame to ``on_frame(data, source)``:
@@ -116,7 +117,8 @@ def _resolve(host, port, what):
 
 
 class UdpTransport(_Transport):
-    """One frame per datagram.
+    """
+    One frame per datagram.
 
     ``peer_port`` is the peer's fixed port; ``learn_peer=True`` (with
     ``peer_port = 0``) accepts frames from any port of ``peer_address`` and
@@ -182,7 +184,7 @@ class UdpTransport(_Transport):
                 pass
 
     def _connected_twin(self, peer, rx_buffer):
-        """A socket on our port connected to ``peer``, or ``None`` where that cannot be."""
+        """Return a socket on our port connected to ``peer``, or ``None`` where that cannot be."""
         reuse = getattr(socket, 'SO_REUSEPORT', None)
         if reuse is None:
             return None
@@ -321,7 +323,8 @@ class _StreamTransport(_Transport):
 
 
 class SerialTransport(_StreamTransport):
-    """A serial port through pyserial: a device path or URL (``loop://``, ...).
+    """
+    A serial port through pyserial: a device path or URL (``loop://``, ...).
 
     The first open must succeed (else :class:`TransportError`).  After
     that, a read error (the device went away: a USB adapter unplugged, a
@@ -410,7 +413,8 @@ class SerialTransport(_StreamTransport):
 
 
 class PtyTransport(_StreamTransport):
-    """A new pseudo-terminal: this side holds the master, a peer opens :attr:`device`.
+    """
+    A new pseudo-terminal: this side holds the master, a peer opens :attr:`device`.
 
     The slave end is put in raw mode (no echo, no line editing, no CR/LF
     mapping) and kept open here so that the pty survives the peer closing
@@ -453,7 +457,8 @@ class PtyTransport(_StreamTransport):
 def open_transport(kind, bind_address='0.0.0.0', bind_port=0, peer_address='127.0.0.1',
                    peer_port=0, device='', baud=115200, learn_peer=None,
                    rx_buffer=RX_BUFFER_DEFAULT):
-    """Open the transport named ``kind`` (one of :data:`TRANSPORTS`).
+    """
+    Open the transport named ``kind`` (one of :data:`TRANSPORTS`).
 
     ``learn_peer=None`` learns exactly when ``peer_port`` is 0.
     """
@@ -475,7 +480,8 @@ BAUD_MIN, BAUD_MAX = 50, 4_000_000
 
 
 def check_transport_params(p, kinds=TRANSPORTS, peer_port_min=0):
-    """Error message for bad transport parameters in dict ``p``, else ``None``.
+    """
+    Error message for bad transport parameters in dict ``p``, else ``None``.
 
     Keys: ``transport``, ``bind_address``, ``bind_port``, ``peer_address``,
     ``peer_port``, ``serial_device``, ``baud``, and optionally

@@ -447,6 +447,19 @@ def plot(sim, path, title=''):
     plt.close(fig)
 
 
+def _json_safe(obj):
+    """NaN/inf (a statistic over an empty window) become ``null`` so the output is strict JSON."""
+    if isinstance(obj, dict):
+        return {k: _json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_json_safe(v) for v in obj]
+    if isinstance(obj, (float, np.floating)):
+        return float(obj) if math.isfinite(obj) else None
+    if isinstance(obj, np.bool_):
+        return bool(obj)
+    return obj
+
+
 def main(args=None):
     ap = argparse.ArgumentParser(prog='python -m merlin_convoy.offline',
                                  description='Offline convoy runs (Ch. 5): prints the metrics.')
@@ -479,7 +492,7 @@ def main(args=None):
     if ns.plot and sim is not None:
         plot(sim, ns.plot, f'{ns.case} N={out.get("N")}')
     if ns.json:
-        print(json.dumps(out))
+        print(json.dumps(_json_safe(out), allow_nan=False))
     else:
         for k, val in out.items():
             if k != 'agents' or not isinstance(val, dict):

@@ -1,4 +1,5 @@
-"""Measured closed-loop decay of the formation, beside the linear theory (3.20).
+"""
+Measured closed-loop decay of the formation, beside the linear theory (3.20).
 
 The stability analysis of Sections 3.4-3.6 is about the linear delay
 equation (3.20), ``x'(t) = -k x(t - T) + d x'(t - T)``: its rightmost
@@ -24,21 +25,22 @@ loop.  The decay rate is the least-squares slope of ``log|e_rho|`` over the
 fit window (:func:`fit_decay`): over every sample above the numerical floor
 when ``e_rho`` does not oscillate, over the peaks of ``|e_rho|`` (one per
 half-cycle) when it changes sign at least four times in the window.
+
 """
+from dataclasses import dataclass, replace
 import math
 import random
-from dataclasses import dataclass, replace
 from typing import Optional
-
-import numpy as np
 
 from merlin.lockstep import step_time
 from merlin_formation import gains as G
 from merlin_formation.control import Follower, FollowerConfig, Gains
 from merlin_formation.delay import DelayConfig, DelayLine
-from merlin_formation.model import State, formation_outputs, saturate, step, wrap, yaw_rate
+from merlin_formation.model import formation_outputs, saturate, State, step, wrap, yaw_rate
 from merlin_formation.paths import LeaderPath
 from merlin_formation.roots import rightmost_root
+
+import numpy as np
 
 FIT_START = 3.0      # [s] default fit window start
 FIT_END = 40.0       # [s] default fit window end (and run length)
@@ -50,7 +52,8 @@ SETTLED = 0.1        # settles: amplitude < SETTLED * e0 and a negative decay
 
 @dataclass(frozen=True)
 class Link:
-    """One leader-follower link to measure.
+    """
+    One leader-follower link to measure.
 
     ``path`` is any object with ``inputs(t) -> (v_L, beta_L)`` (a
     :class:`~merlin_formation.paths.LeaderPath` or :class:`RandomInputs`);
@@ -68,7 +71,8 @@ class Link:
 
 @dataclass(frozen=True)
 class RandomInputs:
-    """Teleop-style leader input: piecewise-constant, uniform, seeded.
+    """
+    Teleop-style leader input: piecewise-constant, uniform, seeded.
 
     Speed in ``[v_min, v_max]`` [m/s] and steering in ``[-beta_amp, beta_amp]``
     [rad], redrawn every ``hold`` [s]; segment ``j``'s values depend only on
@@ -114,7 +118,8 @@ class Fit:
 
 
 def rigid_follower(leader, v_L, omega_L, rho, alpha, iterations=60):
-    """Follower state moving rigidly with the leader at ``(rho, alpha)`` of Eq. (3.1).
+    """
+    Follower state moving rigidly with the leader at ``(rho, alpha)`` of Eq. (3.1).
 
     In the leader's frame the follower sits at ``c = -rho (cos g, sin g)``
     and moves with velocity ``u = (v_L - omega_L c_y, omega_L c_x)``; as a
@@ -128,6 +133,7 @@ def rigid_follower(leader, v_L, omega_L, rho, alpha, iterations=60):
     State
         Pose, ``v_F = |u|`` [m/s] and ``omega_F = omega_L`` [rad/s], stamped
         like ``leader``.
+
     """
     g = alpha
     for _ in range(iterations):
@@ -146,7 +152,8 @@ def rigid_follower(leader, v_L, omega_L, rho, alpha, iterations=60):
 
 
 def follower_config(link, k, d, T, mode=None, leader_timeout=None):
-    """The :class:`FollowerConfig` of a measurement: both channels get ``(k, d)``.
+    """
+    Return the :class:`FollowerConfig` of a measurement: both channels get ``(k, d)``.
 
     ``mode`` defaults to ``'pd'`` for ``d != 0`` and ``'p'`` otherwise.
     """
@@ -157,18 +164,21 @@ def follower_config(link, k, d, T, mode=None, leader_timeout=None):
 
 
 def constant_delay(T, ts, hold_time=2.0):
-    """A :class:`DelayConfig` holding the delay ``T`` [s] (rounded up to ``N ts``, rule 1)."""
+    """Return a :class:`DelayConfig` holding the delay ``T`` [s] (rounded up to ``N ts``, rule 1)."""
     return DelayConfig(delay_min=T, delay_max=T, hold_time=hold_time, ts=ts)
 
 
 def simulate_link(link, cfg, delay, duration=FIT_END, e0=E0, twist=True, history=True,
                   follower0=None):
-    """Nonlinear closed loop of one link, with the nodes' code (see the module doc).
+    """
+    Nonlinear closed loop of one link, with the nodes' code (see the module doc).
 
     Parameters
     ----------
     link : Link
+        The leader path, desired ``(rho_d, alpha_d)``, limits and start pose.
     cfg : FollowerConfig
+        The follower's gains and mode, as the follower node takes them.
     delay : DelayConfig or None
         The link's delay process (``None``: the follower hears the leader
         directly, no delay).
@@ -190,6 +200,7 @@ def simulate_link(link, cfg, delay, duration=FIT_END, e0=E0, twist=True, history
     Returns
     -------
     Run
+
     """
     ts, lim = link.ts, link.limits
     fol = Follower(cfg)
@@ -244,7 +255,8 @@ def simulate_link(link, cfg, delay, duration=FIT_END, e0=E0, twist=True, history
 
 
 def integrate_linear(k, d, T, e0=E0, duration=FIT_END, n_per_delay=400, h_max=0.002):
-    """Integrate the delay equation (3.20) directly, ``e(t) = e0`` on ``[-T, 0]``.
+    """
+    Integrate the delay equation (3.20) directly, ``e(t) = e0`` on ``[-T, 0]``.
 
     Method of steps on a grid ``h = T / N`` (``N >= n_per_delay`` and
     ``h <= h_max``): the right side ``e'(t) = -k e(t - T) + d e'(t - T)`` is
@@ -257,6 +269,7 @@ def integrate_linear(k, d, T, e0=E0, duration=FIT_END, n_per_delay=400, h_max=0.
     Returns
     -------
     t, e : ndarray  [s], [m]
+
     """
     if T == 0.0:
         t = np.linspace(0.0, duration, int(duration / h_max) + 1)
@@ -280,7 +293,8 @@ def integrate_linear(k, d, T, e0=E0, duration=FIT_END, n_per_delay=400, h_max=0.
 
 
 def fit_decay(t, e, e0=E0, t0=FIT_START, t1=FIT_END, floor=FLOOR):
-    """Decay rate of ``e(t)``: least-squares slope of ``log|e|`` over ``[t0, t1]``.
+    """
+    Decay rate of ``e(t)``: least-squares slope of ``log|e|`` over ``[t0, t1]``.
 
     ``e`` oscillating (at least four sign changes among the samples above
     ``floor`` in the window): the slope through the interior local maxima of
@@ -297,6 +311,7 @@ def fit_decay(t, e, e0=E0, t0=FIT_START, t1=FIT_END, floor=FLOOR):
         ``settles`` is true when the rate is negative and the amplitude (max
         ``|e|`` over the last ``TAIL`` s of the window) is below
         ``SETTLED * |e0|``.
+
     """
     t, e = np.asarray(t, float), np.asarray(e, float)
     win = (t >= t0 - 1e-9) & (t <= t1 + 1e-9)
@@ -339,7 +354,8 @@ def linear_decay(k, d, T):
 
 def measure(link, k, d, T, model='nonlinear', delay=None, e0=E0, t0=FIT_START, t1=FIT_END,
             mode=None, twist=True):
-    """Measured decay of ``(k, d)`` beside the linear prediction (3.21).
+    """
+    Measured decay of ``(k, d)`` beside the linear prediction (3.21).
 
     Parameters
     ----------
@@ -353,9 +369,16 @@ def measure(link, k, d, T, model='nonlinear', delay=None, e0=E0, t0=FIT_START, t
         (:func:`integrate_linear`).
     delay : DelayConfig, optional
         The delay profile (default: the constant ``T``).
+    e0 : float
+        Initial error in ``rho`` [m].
+    t0, t1 : float
+        Fit window [s]; ``t1`` is also the run length.
     mode : str, optional
         Follower mode (default ``'pd'``, or ``'p'`` for ``d = 0``); for
         ``'predictor'`` the linear prediction is the undelayed (3.3), ``-k``.
+    twist : bool
+        ``False``: the leader's odometry carries no twist (see
+        :func:`simulate_link`).
 
     Returns
     -------
@@ -364,6 +387,7 @@ def measure(link, k, d, T, model='nonlinear', delay=None, e0=E0, t0=FIT_START, t
         ``decay_closed_loop`` (``None`` when the loop does not settle) in
         1/s, their ``ratio``, ``settles``, ``oscillation_amplitude`` [m],
         ``saturated_steps``, the fit details.
+
     """
     root = complex(-k, 0.0) if mode == 'predictor' else linear_decay(k, d, T)  # (3.3) / (3.21)
     if model == 'linear':
@@ -390,7 +414,8 @@ def measure(link, k, d, T, model='nonlinear', delay=None, e0=E0, t0=FIT_START, t
 
 
 def in_region(k, d, T, margin=0.0):
-    """``(k, d)`` inside (3.15)/(3.23) for every delay up to ``T``, with a relative margin.
+    """
+    ``(k, d)`` inside (3.15)/(3.23) for every delay up to ``T``, with a relative margin.
 
     The region ``0 < k tau < r sin r`` (``r = arccos d``) shrinks with
     ``tau``, so ``tau = T`` is the binding case.
@@ -400,7 +425,8 @@ def in_region(k, d, T, margin=0.0):
 
 def optimize(link, T, grid=9, rounds=2, margin=0.05, delay=None, e0=E0, t0=FIT_START,
              t1=FIT_END):
-    """Gains maximising the measured decay rate, inside (3.23) for every delay up to ``T``.
+    """
+    Gains maximising the measured decay rate, inside (3.23) for every delay up to ``T``.
 
     A ``grid x grid`` search over ``d`` in ``[-0.9, 0.9]`` and ``kT`` in
     ``[0.05, 1 - margin]`` times the bound ``r sin r`` (3.23) of that ``d``,
@@ -413,6 +439,7 @@ def optimize(link, T, grid=9, rounds=2, margin=0.05, delay=None, e0=E0, t0=FIT_S
     dict
         ``optimum`` and ``thm_3_5``/``thm_3_4`` (each a :func:`measure`
         report plus ``kT``, ``kT_bound``, ``margin``), ``evaluations``.
+
     """
     cache = {}
 
@@ -466,7 +493,7 @@ def optimize(link, T, grid=9, rounds=2, margin=0.05, delay=None, e0=E0, t0=FIT_S
 # --------------------------------------------------------------------------
 
 def scenario_link(name_or_path, follower=None, ts=None):
-    """The :class:`Link` of a scenario file's first link (or of ``follower``)."""
+    """Return the :class:`Link` of a scenario file's first link (or of ``follower``)."""
     from merlin_formation import scenario as SC       # lazy: yaml
     scn = SC.load(name_or_path)
     lk = scn.link_of(follower) if follower else scn.links[0]
@@ -477,9 +504,13 @@ def scenario_link(name_or_path, follower=None, ts=None):
 
 
 def named_link(path='circle', ts=None):
-    """``'circle'``: v_formation's first link (leader circle, ``alpha_d = pi/4``);
+    """
+    Return the :class:`Link` named ``name``.
+
+    ``'circle'``: v_formation's first link (leader circle, ``alpha_d = pi/4``);
     ``'straight'``: the same leader speed on a straight line with ``alpha_d = 0``;
-    anything else: a scenario name or file (:func:`scenario_link`)."""
+    anything else: a scenario name or file (:func:`scenario_link`).
+    """
     if path in ('circle', 'straight'):
         base = scenario_link('v_formation', ts=ts)
         if path == 'circle':

@@ -1,4 +1,5 @@
-"""Formation control laws (3.3)-(3.4), (3.11)-(3.12), (3.19) and the follower.
+"""
+Formation control laws (3.3)-(3.4), (3.11)-(3.12), (3.19) and the follower.
 
 A follower regulates the separation-bearing outputs ``(rho, alpha)`` of
 Eq. (3.1) to ``(rho_d, alpha_d)`` by input-output feedback linearization.
@@ -29,14 +30,15 @@ Modes
     the delay only enters as the prediction error, which is zero while the
     leader's inputs are constant (an arc) and nonzero during its
     manoeuvres.  ``d_rho``/``d_alpha`` are not used (as in ``p``).
+
 """
-import math
 from dataclasses import dataclass, field
+import math
 from typing import NamedTuple
 
 from merlin_formation.history import StateHistory
-from merlin_formation.model import (Limits, finite_errors, formation_outputs,
-                                    formation_rates, saturate, wrap, yaw_rate)
+from merlin_formation.model import (finite_errors, formation_outputs, formation_rates, Limits,
+                                    saturate, wrap, yaw_rate)
 
 MODES = ('uncompensated', 'p', 'pd', 'predictor')
 
@@ -66,7 +68,8 @@ def _away_from_zero(x, eps):
 
 
 def io_linearization(rho_dot, alpha_dot, rho, alpha, phi, v_L, wheelbase, eps=1e-3):
-    """Follower inputs ``(v_F, beta_F)`` realising ``(rho_dot, alpha_dot)``, Eq. (3.4)/(3.12).
+    """
+    Follower inputs ``(v_F, beta_F)`` realising ``(rho_dot, alpha_dot)``, Eq. (3.4)/(3.12).
 
     Parameters
     ----------
@@ -86,6 +89,7 @@ def io_linearization(rho_dot, alpha_dot, rho, alpha, phi, v_L, wheelbase, eps=1e
     -------
     v_F : float  [m/s]
     beta_F : float  [rad], before the limits (3.5).
+
     """
     ca = cos_corrected(alpha, eps)
     den = _away_from_zero(rho_dot + v_L * math.cos(phi), eps)   # [m/s]
@@ -97,7 +101,8 @@ def io_linearization(rho_dot, alpha_dot, rho, alpha, phi, v_L, wheelbase, eps=1e
 
 
 def predict_arc(state, v, omega, tau):
-    """Pose after ``tau`` [s] with speed ``v`` [m/s] and yaw rate ``omega`` [rad/s] held.
+    """
+    Pose after ``tau`` [s] with speed ``v`` [m/s] and yaw rate ``omega`` [rad/s] held.
 
     Closed-form solution of Eq. (2.20) with constant inputs (an arc, or a
     line for ``omega = 0``), written with the yaw rate so that it needs
@@ -107,6 +112,7 @@ def predict_arc(state, v, omega, tau):
     -------
     State
         Stamped ``state.t + tau``, carrying ``v`` and ``omega``.
+
     """
     th = state.theta
     dth = omega * tau                                              # Eq. (2.20) [rad]
@@ -121,7 +127,8 @@ def predict_arc(state, v, omega, tau):
 
 
 def estimate_twist(older, newer):
-    """Speed and yaw rate ``(v, omega)`` of the constant-input arc through two poses.
+    """
+    Speed and yaw rate ``(v, omega)`` of the constant-input arc through two poses.
 
     ``omega = wrap(theta_b - theta_a) / dt`` and ``v = s / dt`` with the arc
     length ``s = c (dtheta / 2) / sin(dtheta / 2)`` over the chord ``c``; the
@@ -143,7 +150,8 @@ def estimate_twist(older, newer):
 
 
 def leader_twist(previous, newest, moved_tol=1e-6):
-    """The leader's ``(v, omega)`` for the predictor, and whether it was estimated.
+    """
+    Return the leader's ``(v, omega)`` for the predictor, and whether it was estimated.
 
     The odometry twist is used as sent.  A twist of exactly ``(0, 0)`` while
     the pose moved by more than ``moved_tol`` (m or rad) since the previous
@@ -172,7 +180,8 @@ class Gains:
 
 
 class Command(NamedTuple):
-    """One control step's result.
+    """
+    One control step's result.
 
     ``status`` is ``'ok'`` or why the robot is stopped: ``'no_own_state'``,
     ``'no_leader'``, ``'stale'`` (leader older than leader_timeout),
@@ -237,7 +246,8 @@ def validate_follower(cfg):
 
 
 class Follower:
-    """Delay-compensating follower: history, rules 2-4 of 3.7, and the law.
+    """
+    Delay-compensating follower: history, rules 2-4 of 3.7, and the law.
 
     Feed it the leader's messages with :meth:`on_leader` and its own
     odometry with :meth:`on_own`; :meth:`command` returns the saturated
@@ -277,7 +287,7 @@ class Follower:
         return Command(now, 0.0, 0.0, 0.0, status, **kw)
 
     def command(self, now=None):
-        """Inputs for the step at ``now`` [s] (default: newest own stamp)."""
+        """Compute the inputs for the step at ``now`` [s] (default: newest own stamp)."""
         cfg = self.cfg
         self.counts['steps'] += 1
         own = self.history.newest

@@ -1,4 +1,5 @@
-"""Piecewise-constant communication delays, following the rules of 3.7.
+"""
+Piecewise-constant communication delays, following the rules of 3.7.
 
 Rule 1: every delay is rounded up to a whole number of sampling periods
 ``N * Ts``; each packet carries its own delay.  The delay value is drawn
@@ -11,10 +12,10 @@ Rules 2 and 3 (drop older packets, keep the newest) are the receiver's:
 Everything here is a pure function of the seed and the message stamps, so
 the offline simulator and the ``delay_buffer`` node produce the same delays.
 """
+from dataclasses import dataclass
 import heapq
 import math
 import random
-from dataclasses import dataclass
 
 from merlin_formation.model import finite_errors
 
@@ -27,7 +28,8 @@ def round_up_to_period(delay, ts):
 
 @dataclass(frozen=True)
 class DelayConfig:
-    """Parameters of one link's delay process.
+    """
+    Parameters of one link's delay process.
 
     ``delay_min``/``delay_max`` [s] bound the drawn delay, ``hold_time`` [s]
     is how long a value is held, ``ts`` [s] the sampling period of rule 1,
@@ -77,7 +79,8 @@ def validate_delay(cfg):
 
 
 class PiecewiseConstantDelay:
-    """``delay(t)``: constant on ``[j*hold_time, (j+1)*hold_time)``, rounded up (rule 1).
+    """
+    ``delay(t)``: constant on ``[j*hold_time, (j+1)*hold_time)``, rounded up (rule 1).
 
     The value of segment ``j`` depends only on ``(seed, j)``.
     """
@@ -98,7 +101,8 @@ class PiecewiseConstantDelay:
 
 
 class DelayLine:
-    """Holds each message for its own delay; releases in release-time order.
+    """
+    Holds each message for its own delay; releases in release-time order.
 
     :meth:`push` takes a message stamped ``t`` (its measurement time, which
     is never changed); :meth:`pop_due` returns every message whose release

@@ -33,7 +33,8 @@ lockstep run:
 ``/formation_markers`` (``visualization_msgs/MarkerArray``, every ``markers_period`` = 0.5 s)
     marker namespace = the fully qualified node name; id 0: the desired slot (sphere), id 1:
     the link leader -> follower (line), both as the follower sees them
-    (newest, delayed, leader data), in frame ``<prefix>/odom``.
+    (newest, delayed, leader data), in ``markers_frame`` (default ``odom``:
+    the one frame of both odometries, which the law compares).
 ``/tf`` (every ``tf_period`` = 0.1 s, only where ``tf2_msgs`` is importable: it is not on PyPI)
     ``<prefix>/odom`` -> ``<prefix>/base_link`` from the own odometry.
 
@@ -143,6 +144,9 @@ class FollowerNode(Node):
                 self.next_output = -math.inf
             elif c.name == 'frame_prefix':
                 self.set_frames(c.value)
+            elif c.name == 'markers_frame':
+                for m in self.markers.markers:
+                    m.header.frame_id = c.value
         return set_result(None)
 
     def on_leader(self, msg):
@@ -248,8 +252,8 @@ class FollowerNode(Node):
     def setup_monitoring(self, values):
         from std_msgs.msg import Float64MultiArray, MultiArrayDimension
         from visualization_msgs.msg import Marker, MarkerArray
-        self.every = {k: Every(values[k]) for k in ('values_period', 'diagnostics_period',
-                                                     'markers_period', 'tf_period')}
+        periods = ('values_period', 'diagnostics_period', 'markers_period', 'tf_period')
+        self.every = {k: Every(values[k]) for k in periods}
         self.next_output = -math.inf
         self.values_msg = Float64MultiArray()
         self.values_msg.layout.dim = [MultiArrayDimension(
@@ -284,7 +288,7 @@ class FollowerNode(Node):
         prefix = frame_prefix(param, self.get_namespace())
         self.odom_frame, self.base_frame = prefix + 'odom', prefix + 'base_link'
         for m in self.markers.markers:
-            m.header.frame_id = self.odom_frame
+            m.header.frame_id = self.get_parameter('markers_frame').value
         if self.tf is not None:
             tr = self.tf.transforms[0]
             tr.header.frame_id, tr.child_frame_id = self.odom_frame, self.base_frame

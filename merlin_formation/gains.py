@@ -1,4 +1,5 @@
-"""Closed-form stability regions and optimal gains (Thm 3.1-3.5).
+"""
+Closed-form stability regions and optimal gains (Thm 3.1-3.5).
 
 This is the small shared part that the follower uses to validate its gains
 before it moves.  The full characteristic-root toolkit (``merlin tune``) is
@@ -8,8 +9,8 @@ Throughout, ``k`` [1/s] is the proportional gain (``k_rho`` or ``k_alpha``),
 ``d`` [-] the derivative gain (``d_rho`` or ``d_alpha``) and ``T`` [s] the
 delay bound.
 """
-import math
 from dataclasses import dataclass
+import math
 
 from merlin_formation.model import check_finite
 from merlin_formation.roots import rightmost_root
@@ -30,12 +31,14 @@ def p_bound():
 
 
 def pd_bound(d):
-    """Upper bound ``r sin(r)``, ``r = arccos(d)``, of ``kT`` for the PD law, Eq. (3.23).
+    """
+    Upper bound ``r sin(r)``, ``r = arccos(d)``, of ``kT`` for the PD law, Eq. (3.23).
 
     Raises
     ------
     ValueError
         If ``|d| >= 1`` (outside Eq. (3.23) for every ``k``).
+
     """
     d = check_finite('d', d)
     if not -1.0 < d < 1.0:
@@ -50,7 +53,8 @@ def kt_bound(d=0.0):
 
 
 def in_region(k, d, T):
-    """True when ``(k, d, T)`` lies strictly inside Eq. (3.15) / (3.23).
+    """
+    Tell whether ``(k, d, T)`` lies strictly inside Eq. (3.15) / (3.23).
 
     For ``T == 0`` the closed loop ``(1 - d) x' = -k x`` is stable for
     ``k > 0`` and ``|d| < 1``.
@@ -62,7 +66,8 @@ def in_region(k, d, T):
 
 
 def margin(k, d, T):
-    """Relative distance to the stability boundary along ``k``: ``1 - kT / bound``.
+    """
+    Relative distance to the stability boundary along ``k``: ``1 - kT / bound``.
 
     Positive inside the region, zero on it, negative outside (``-inf`` for
     ``|d| >= 1``; ``k <= 0`` gives ``k`` itself, i.e. a non-positive value).
@@ -76,12 +81,14 @@ def margin(k, d, T):
 
 
 def optimal_p(T):
-    """Thm 3.4: ``k = e^-1 / T`` gives the smallest stability exponent ``-1/T``.
+    """
+    Thm 3.4: ``k = e^-1 / T`` gives the smallest stability exponent ``-1/T``.
 
     Returns
     -------
     k : float  [1/s]
     lambda0 : float  [1/s]
+
     """
     T = check_finite('T', T)
     if T <= 0.0:
@@ -90,13 +97,15 @@ def optimal_p(T):
 
 
 def optimal_pd(T):
-    """Thm 3.5: ``k = 4 e^-2 / T``, ``d = -e^-2`` give the exponent ``-2/T``.
+    """
+    Thm 3.5: ``k = 4 e^-2 / T``, ``d = -e^-2`` give the exponent ``-2/T``.
 
     Returns
     -------
     k : float  [1/s]
     d : float  [-]
     lambda0 : float  [1/s]
+
     """
     T = check_finite('T', T)
     if T <= 0.0:
@@ -105,7 +114,8 @@ def optimal_pd(T):
 
 
 def p_rightmost_root(k, T):
-    """Rightmost root of ``s + k e^{-sT} = 0`` (3.14): ``W_0(-kT) / T`` [1/s], imag >= 0.
+    """
+    Rightmost root of ``s + k e^{-sT} = 0`` (3.14): ``W_0(-kT) / T`` [1/s], imag >= 0.
 
     The principal branch of the Lambert W function gives the rightmost root
     of the retarded equation (3.14) for ``k > 0``, ``T > 0``; at Thm 3.4's
@@ -130,7 +140,8 @@ class GainCheck:
 
 
 def check_gain(name, k, d, T):
-    """Check one channel's gains against Eq. (3.15)/(3.23) for the bound ``T``.
+    """
+    Check one channel's gains against Eq. (3.15)/(3.23) for the bound ``T``.
 
     The message names the value and the bound it violates.  Stable but
     oscillatory gains (complex rightmost root) are flagged so the caller can

@@ -1,4 +1,5 @@
-"""Own-state history: the follower looks up its own state at a leader stamp.
+"""
+Own-state history: the follower looks up its own state at a leader stamp.
 
 The delay compensation of Eq. (3.10) compares the delayed leader state with
 the follower's *own* state at the same measurement time ``t - T``.  The
@@ -12,13 +13,15 @@ from merlin_formation.model import State, wrap
 
 
 class StateHistory:
-    """Time-ordered states over a sliding window of ``horizon`` seconds.
+    """
+    Time-ordered states over a sliding window of ``horizon`` seconds.
 
     Parameters
     ----------
     horizon : float
         How far back states are kept [s].  Must exceed the largest delay
         that will be compensated.
+
     """
 
     def __init__(self, horizon):
@@ -54,7 +57,8 @@ class StateHistory:
         return True
 
     def at(self, t, max_extrapolation=0.0):
-        """State at time ``t`` [s], linearly interpolated (angles on the circle).
+        """
+        State at time ``t`` [s], linearly interpolated (angles on the circle).
 
         Returns ``None`` when ``t`` lies before the window, or after the
         newest state by more than ``max_extrapolation`` seconds (then the

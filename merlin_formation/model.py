@@ -1,17 +1,19 @@
-"""Car-like kinematics (2.20), actuator limits (3.5) and formation outputs (3.1)-(3.2).
+"""
+Car-like kinematics (2.20), actuator limits (3.5) and formation outputs (3.1)-(3.2).
 
 Symbols follow the dissertation: ``q = [x, y, theta]`` is the pose of the
 mid-point of the rear axle, ``u = [v, beta]`` the speed and the equivalent
 front-wheel steering angle, ``l`` the wheelbase.  Angles are in rad, lengths
 in m, times in s.
 """
-import math
 from dataclasses import dataclass
+import math
 from typing import NamedTuple
 
 
 class State(NamedTuple):
-    """A measured robot state, as carried by ``nav_msgs/Odometry``.
+    """
+    A measured robot state, as carried by ``nav_msgs/Odometry``.
 
     ``t`` is the measurement time [s]; ``v`` [m/s] the speed and ``omega``
     [rad/s] the yaw rate, ``omega = v tan(beta) / l``.
@@ -54,7 +56,8 @@ def finite_errors(obj, names):
 
 @dataclass(frozen=True)
 class Limits:
-    """Vehicle geometry and the actuator limits of (3.5).
+    """
+    Vehicle geometry and the actuator limits of (3.5).
 
     Parameters
     ----------
@@ -64,6 +67,7 @@ class Limits:
         Largest allowed ``|v|`` [m/s], ``> 0``.
     beta_max : float
         Largest allowed ``|beta|`` [rad], in ``(0, pi/2)``.
+
     """
 
     wheelbase: float = 0.25
@@ -81,7 +85,8 @@ class Limits:
 
 
 def saturate(v, beta, limits):
-    """Clamp the inputs to ``|v| <= v_max``, ``|beta| <= beta_max``, Eq. (3.5).
+    """
+    Clamp the inputs to ``|v| <= v_max``, ``|beta| <= beta_max``, Eq. (3.5).
 
     Non-finite inputs become a stop (``v = 0``, ``beta = 0``): a robot is never
     sent a NaN.
@@ -99,7 +104,8 @@ def yaw_rate(v, beta, wheelbase):
 
 
 def steering_from_yaw_rate(v, omega, wheelbase, beta_last=0.0, v_eps=1e-3):
-    """Invert Eq. (2.20): ``beta = atan(l * omega / v)`` [rad].
+    """
+    Invert Eq. (2.20): ``beta = atan(l * omega / v)`` [rad].
 
     At ``|v| < v_eps`` the steering angle is not observable from ``omega``;
     ``beta_last`` is kept.
@@ -110,7 +116,8 @@ def steering_from_yaw_rate(v, omega, wheelbase, beta_last=0.0, v_eps=1e-3):
 
 
 def step(state, v, beta, dt, wheelbase):
-    """Integrate Eq. (2.20) exactly over ``dt`` with ``v`` and ``beta`` held.
+    """
+    Integrate Eq. (2.20) exactly over ``dt`` with ``v`` and ``beta`` held.
 
     With constant inputs the path is a straight line or a circular arc, so
     the update is closed-form (no integration error).
@@ -120,6 +127,7 @@ def step(state, v, beta, dt, wheelbase):
     State
         The state at ``state.t + dt``, with ``v`` and ``omega`` the applied
         inputs.
+
     """
     omega = yaw_rate(v, beta, wheelbase)
     dtheta = omega * dt
@@ -136,7 +144,8 @@ def step(state, v, beta, dt, wheelbase):
 
 
 def formation_outputs(leader, follower):
-    """Separation-bearing outputs ``(rho, alpha, phi)`` of Eq. (3.1).
+    """
+    Separation-bearing outputs ``(rho, alpha, phi)`` of Eq. (3.1).
 
     Parameters
     ----------
@@ -151,6 +160,7 @@ def formation_outputs(leader, follower):
         Bearing of the leader seen from the follower's heading [rad], wrapped.
     phi : float
         ``alpha + theta_F - theta_L + pi`` [rad], wrapped.
+
     """
     dx = leader.x - follower.x
     dy = leader.y - follower.y
@@ -161,7 +171,8 @@ def formation_outputs(leader, follower):
 
 
 def formation_rates(rho, alpha, phi, v_F, omega_F, v_L, omega_L):
-    """Formation kinematics ``(rho_dot, alpha_dot, phi_dot)`` of Eq. (3.2).
+    """
+    Compute the formation kinematics ``(rho_dot, alpha_dot, phi_dot)`` of Eq. (3.2).
 
     The steering terms ``v tan(beta) / l`` of (3.2) are written as the yaw
     rates ``omega_F``, ``omega_L`` [rad/s] (Eq. (2.20)), which odometry

@@ -114,9 +114,11 @@ class MonitorNode(Node):
         """Write the summary once every robot's odometry and every follower's formation
         report of the last step are in (the runner waits for this file)."""
         end = self.duration - 1e-9
+        # a follower silent for 2 s of sim time at the end (stopped, or dropped from the
+        # lockstep) is not waited for; a live one reports every step
         if not self.duration or self.final or not all(
                 h.newest is not None and h.newest.t >= end for h in self.hist.values()) \
-                or not all(t >= end for t in self.view_t.values()):
+                or not all(t >= end or t < end - 2.0 for t in self.view_t.values()):
             return
         self.final = True
         self.write_summary()

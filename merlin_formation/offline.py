@@ -1,4 +1,5 @@
-"""Offline simulator: a leader and a tree of followers, no ROS, deterministic.
+"""
+Offline simulator: a leader and a tree of followers, no ROS, deterministic.
 
 Every step of ``Ts``: each robot's odometry is measured (with optional
 seeded noise); each link's :class:`~merlin_formation.delay.DelayLine`
@@ -8,18 +9,18 @@ the ``follower`` node runs; the leader follows its path; all robots are
 integrated exactly with (2.20) under the limits (3.5).  The same scenario
 file drives this simulator and the ROS nodes.
 """
-import random
 from dataclasses import dataclass
+import random
 from typing import Dict
-
-import numpy as np
 
 from merlin.lockstep import step_time
 from merlin_formation.control import Follower
 from merlin_formation.delay import DelayLine
-from merlin_formation.model import State, formation_outputs, saturate, step
+from merlin_formation.model import formation_outputs, saturate, State, step
 from merlin_formation.scenario import order
 from merlin_formation.summary import summarize
+
+import numpy as np
 
 
 @dataclass
@@ -44,7 +45,7 @@ class Result:
 
 
 def truth(states_leader, states_follower):
-    """True outputs (3.1) at equal times from two ``(K, >=3)`` state arrays."""
+    """Compute the true outputs (3.1) at equal times from two ``(K, >=3)`` state arrays."""
     rho, alpha = [], []
     for lq, fq in zip(states_leader, states_follower):
         r, a, _ = formation_outputs(State(0, *lq[:3]), State(0, *fq[:3]))

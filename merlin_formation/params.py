@@ -53,6 +53,8 @@ MONITORING = (
     Param('markers_period', 0.5, 'wall period of the formation markers on /formation_markers '
           '(visualization_msgs/MarkerArray: desired slot, link); 0 = every step', 's',
           0.0, 3600.0),
+    Param('markers_frame', 'odom', 'frame of the markers: the one frame of the leader\'s and '
+          'the own odometry, which the law compares (the sim\'s: odom)'),
     Param('tf_period', 0.1, 'wall period of the TF <prefix>/odom -> <prefix>/base_link '
           '(only where tf2_msgs is importable); 0 = every step', 's', 0.0, 3600.0),
 )

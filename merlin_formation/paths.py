@@ -1,10 +1,11 @@
-"""Predefined leader paths of Sec. 3.7: straight, circle, straight-turn-straight.
+"""
+Predefined leader paths of Sec. 3.7: straight, circle, straight-turn-straight.
 
 A path is a function of time returning the leader's inputs ``(v_L, beta_L)``;
 the ``leader`` node and the offline simulator both drive the leader with it.
 """
-import math
 from dataclasses import dataclass
+import math
 
 from merlin_formation.model import finite_errors, yaw_rate
 
@@ -13,7 +14,8 @@ PATHS = ('straight', 'circle', 'straight_turn_straight', 'stop')
 
 @dataclass(frozen=True)
 class LeaderPath:
-    """Leader program.
+    """
+    Leader program.
 
     Parameters
     ----------
@@ -34,6 +36,7 @@ class LeaderPath:
         Heading change of the turn [rad] (``pi`` = turnaround).
     wheelbase : float
         ``l`` [m], to time the turn.
+
     """
 
     kind: str = 'circle'

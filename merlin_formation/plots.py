@@ -8,18 +8,24 @@ import matplotlib.pyplot as plt  # noqa: E402
 
 
 def plot_formation(path, title, paths, series, desired, settle_time=None):
-    """Write a PNG with the robots' paths and each follower's rho(t), alpha(t).
+    """
+    Write a PNG with the robots' paths and each follower's rho(t), alpha(t).
 
     Parameters
     ----------
     path : str or Path
         Output PNG.
+    title : str
+        The figure's title.
     paths : dict
         ``{robot: (x, y)}`` arrays [m].
     series : dict
         ``{follower: (t, rho, alpha)}`` arrays [s, m, rad].
     desired : dict
         ``{follower: (rho_d, alpha_d)}`` [m, rad].
+    settle_time : float, optional
+        Time [s] marked by a dashed vertical line on the rho and alpha plots.
+
     """
     fig = plt.figure(figsize=(12, 7.5))
     ax_xy = fig.add_subplot(1, 2, 1)

@@ -1,4 +1,5 @@
-"""MCAP recordings (rosbag2 layout) written and read with ``rosbags``; no rclpy.
+"""
+MCAP recordings (rosbag2 layout) written and read with ``rosbags``; no rclpy.
 
 The scenario runner records every topic of a run with :class:`BagWriter`
 (serialized CDR straight from the subscriptions), so that
@@ -7,12 +8,12 @@ recording back into state arrays for plots and statistics.
 """
 from pathlib import Path
 
+from merlin_formation.model import formation_outputs, State
+
 import numpy as np
 from rosbags.highlevel import AnyReader
 from rosbags.rosbag2 import StoragePlugin, Writer
-from rosbags.typesys import Stores, get_typestore
-
-from merlin_formation.model import State, formation_outputs
+from rosbags.typesys import get_typestore, Stores
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 
@@ -58,7 +59,8 @@ def read_odometry(path, robots):
 
 
 def read_formation(path, followers, keys=('leader_stamp', 'delay')):
-    """``{follower: (K, 1 + len(keys)) array of t, *keys}`` from ``/<f>/formation``.
+    """
+    ``{follower: (K, 1 + len(keys)) array of t, *keys}`` from ``/<f>/formation``.
 
     The values are the follower's own per-step report (``repr`` floats, so
     exact); a missing or non-numeric value reads as NaN.
@@ -83,7 +85,7 @@ def read_formation(path, followers, keys=('leader_stamp', 'delay')):
 
 
 def formation_series(odom, links):
-    """True ``(t, rho, alpha)`` per follower from odometry at equal stamps, Eq. (3.1)."""
+    """Compute the true ``(t, rho, alpha)`` per follower from odometry at equal stamps, Eq. (3.1)."""
     out = {}
     for lead, fol in links:
         lt = {round(row[0], 6): row for row in odom[lead]}

@@ -1,4 +1,5 @@
-"""In-process recorder of the scenario runner: every scenario topic to MCAP.
+"""
+In-process recorder of the scenario runner: every scenario topic to MCAP.
 
 Subscriptions take the serialized CDR bytes (``raw=True``) and hand them to
 :class:`merlin_formation.record.BagWriter` unchanged, stamped with sim time.
@@ -10,14 +11,15 @@ import time
 
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import TwistStamped
+
+from merlin.lockstep import OBSERVED_TOPIC, ObserverProgress
+from merlin.ros_util import stamp_to_sec
+
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Header
-
-from merlin.lockstep import OBSERVED_TOPIC, ObserverProgress
-from merlin.ros_util import stamp_to_sec
 
 #: Every recorded message starts with a stamp (a ``std_msgs/Header`` or, for
 #: ``/clock``, a ``builtin_interfaces/Time``) right after the 4-byte CDR
@@ -70,8 +72,11 @@ class Recorder(Node):
         self.create_subscription(Clock, '/clock', self.on_clock, qos)
 
     def unmatched(self, exclude_station=False):
-        """Recorded topics without a publisher yet (the station's own: sim, leader, monitor
-        are left out with ``exclude_station``)."""
+        """
+        Return the recorded topics without a publisher yet.
+
+        The station's own (sim, leader, monitor) are left out with ``exclude_station``.
+        """
         station = {'/clock', '/diagnostics', f'/{self.scn.leader}/cmd_vel'} | {
             f'/{r}/odom' for r in self.scn.robots}
         return [t for t, _, _ in (scenario_topics(self.scn) if self.bag is not None else ())

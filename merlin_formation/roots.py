@@ -1,4 +1,5 @@
-"""Rightmost characteristic root of the delayed P/PD loop, with the standard library only.
+"""
+Rightmost characteristic root of the delayed P/PD loop, with the standard library only.
 
 This is the part of :mod:`merlin_formation.stability` that the follower node
 needs at start (:func:`merlin_formation.gains.check_gain`).  It uses
@@ -69,7 +70,8 @@ def check_kdT(k, d, T, positive_T=False):
 # --------------------------------------------------------------------------
 
 def lambertw(z, k=0, tol=1e-8):
-    """Branch ``k`` of the Lambert W function, ``W_k(z) e^{W_k(z)} = z``.
+    """
+    Branch ``k`` of the Lambert W function, ``W_k(z) e^{W_k(z)} = z``.
 
     A line-by-line port of ``scipy.special.lambertw`` (Halley's method from
     the same initial guesses: the branch-point series, a (3, 2) Pade
@@ -82,6 +84,7 @@ def lambertw(z, k=0, tol=1e-8):
     Parameters
     ----------
     z : complex
+        Argument.
     k : int
         Branch index.
     tol : float
@@ -92,6 +95,7 @@ def lambertw(z, k=0, tol=1e-8):
     -------
     complex
         ``nan + nan j`` if the iteration does not converge.
+
     """
     z = complex(z)
     if cmath.isnan(z):
@@ -154,7 +158,8 @@ def _psi(a, d):
 
 
 def critical_points(d):
-    """Real ``a`` with ``Psi'(a) = 0``, i.e. ``(1 + a) e^a = d`` (also Eq. 3.34).
+    """
+    Real ``a`` with ``Psi'(a) = 0``, i.e. ``(1 + a) e^a = d`` (also Eq. 3.34).
 
     ``a = W_j(d e) - 1``.  Returns ``(points, inflection)``; ``inflection`` is
     True at ``d = -e^-2`` where the two merge at ``a = -2``.
@@ -172,7 +177,8 @@ def critical_points(d):
 
 
 def _polish_critical(a, d):
-    """Newton on ``log(1 + a) + a = log d`` (the log of (3.34)), for ``d > 0``.
+    """
+    Newton on ``log(1 + a) + a = log d`` (the log of (3.34)), for ``d > 0``.
 
     ``a = W_0(d e) - 1`` is accurate to rounding in ``W`` but not relative to
     ``a`` itself when ``d`` is near 1 (``a ~ (d - 1)/2``); in this form
@@ -190,7 +196,8 @@ def _polish_critical(a, d):
 
 
 def _bisect(f, lo, hi, df=None):
-    """Root of ``f`` in ``[lo, hi]``, where ``f`` changes sign, to a relative ``4 eps``.
+    """
+    Root of ``f`` in ``[lo, hi]``, where ``f`` changes sign, to a relative ``4 eps``.
 
     The tolerance is relative (``4 eps |a|``, floored at the smallest normal
     float), because the root of (3.22) near 0 is ``a ~ -kT/(1 - d)``: an
@@ -239,7 +246,8 @@ def _bisect(f, lo, hi, df=None):
 
 
 def _real_roots(kap, d):
-    """Real roots of (3.22) as ``[(a, multiplicity)]``, solving ``Psi(a) = kT``.
+    """
+    Real roots of (3.22) as ``[(a, multiplicity)]``, solving ``Psi(a) = kT``.
 
     ``Psi`` is monotone between its critical points, so each piece holds at
     most one root, bracketed and found by bisection.  A critical point where
@@ -327,7 +335,7 @@ def _is_root(z, kap, d):
 
 
 def _complex_seeds(kap, d, crit):
-    """Starting points near the merging real roots at the critical points of Psi."""
+    """Return starting points near the merging real roots at the critical points of Psi."""
     seeds = []
     for c, inflection in crit:
         dev = kap - _psi(c, d)
@@ -342,7 +350,8 @@ def _complex_seeds(kap, d, crit):
 
 
 def roots_normalized(kap, d, n_branches=N_BRANCHES):
-    """Dominant roots of (3.22) with ``Im >= 0``: ``(roots, multiplicities)``, rightmost first.
+    """
+    Dominant roots of (3.22) with ``Im >= 0``: ``(roots, multiplicities)``, rightmost first.
 
     ``d = 0``: Lambert W, ``z = W_n(-kT)`` (3.14).  ``d != 0``: the branch
     iteration ``z <- W_n(d z - kT)`` (from ``z e^z = d z - kT``) seeded with
@@ -406,7 +415,8 @@ def rightmost_normalized(kap, d):
 
 
 def rightmost_root(k, d, T):
-    """Rightmost characteristic root of ``h(s) = s + k e^{-sT} - d s e^{-sT}`` (3.21).
+    """
+    Rightmost characteristic root of ``h(s) = s + k e^{-sT} - d s e^{-sT}`` (3.21).
 
     Parameters
     ----------
@@ -445,6 +455,7 @@ def rightmost_root(k, d, T):
     plus Newton and an exact real-root bracket of ``Psi(a) = kT`` (timing:
     ``bench/bench_stability.py``).  The argument-principle check that no
     root lies further right is :func:`merlin_formation.stability.verify_rightmost`.
+
     """
     k, d, T = check_kdT(k, d, T)
     if T == 0.0:

@@ -415,6 +415,38 @@ def node_specs(scn, summary_file=None, sim_overrides=(), extra_subscribers=0,
     return specs
 
 
+def robot_specs(ns, leader, delay=True):
+    """The nodes of one real robot (``launch/robot.launch.py``), without ``launch``.
+
+    ``bridge`` (the robot's odometry and commands, docs/bridge.md), the
+    ``follower`` of ``leader`` and, with ``delay``, a ``delay_buffer`` on the
+    leader link that delays the leader's odometry as in the MERLIN experiment
+    (3.7.2).  The follower measures the delay of whatever it receives from
+    the stamps (rule 4): ``delay`` on ``formation`` and ``formation/values``.
+    Robots run on wall time (no ``use_sim_time``), never in lockstep.  The
+    frame ids get the robot's prefix (``merlin2/odom``).  Raises
+    ``ValueError`` for a bad name.
+    """
+    for what, name in (('ns', ns), ('leader', leader)):
+        name = str(name).strip('/')
+        if not name or '/' in name or not name.replace('_', 'a').isalnum():
+            raise ValueError(f"{what} = '{name}' must be one robot name such as merlin2")
+    ns, leader = ns.strip('/'), leader.strip('/')
+    if ns == leader:
+        raise ValueError(f"ns = '{ns}' and leader = '{leader}': a robot cannot follow itself")
+    frames = (('frame_id', f'{ns}/odom'), ('child_frame_id', f'{ns}/base_link'))
+    specs = [NodeSpec('bridge', 'bridge', f'/{ns}', parameters=frames, sim_time=False)]
+    if delay:
+        specs.append(NodeSpec('delay_buffer', 'delay_buffer', f'/{ns}',
+                              remappings=(('input', f'/{leader}/odom'),
+                                          ('output', f'/{ns}/leader/odom')), sim_time=False))
+        specs.append(NodeSpec('follower', 'follower', f'/{ns}', sim_time=False))
+    else:
+        specs.append(NodeSpec('follower', 'follower', f'/{ns}',
+                              remappings=(('leader/odom', f'/{leader}/odom'),), sim_time=False))
+    return specs
+
+
 def composed(specs, n):
     """The specs as ``merlin compose`` processes: the station, then ``n`` for the rest.
 

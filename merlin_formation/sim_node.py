@@ -198,10 +198,9 @@ class SimNode(Node):
             return
         if self.drop_after:
             self.waiting_since = time.monotonic()
-            self.get_logger().warning(f'{text}; waiting again (timeout '
-                                      f'{self.answers.missing()[0]} '
-                                      f'{self.by_name[self.answers.missing()[0]].timeouts} of '
-                                      f'{self.drop_after})')
+            self.get_logger().warning(text + '; waiting again (' + ', '.join(
+                f'{n}: timeout {self.by_name[n].timeouts} of {self.drop_after}'
+                for n in self.answers.missing()) + ')')
             return
         self.get_logger().error(text)
         raise NodeExit(text + '; a lockstep timeout is an error (docs/lockstep.md)', 3)

@@ -1,4 +1,5 @@
-"""Characteristic roots, stability charts, optimal gains and internal dynamics (Sections 3.4-3.6).
+"""
+Characteristic roots, stability charts, optimal gains and internal dynamics (Sections 3.4-3.6).
 
 This is the toolkit behind ``merlin tune``.  The rightmost-root finder
 (:func:`rightmost_root`) lives in :mod:`merlin_formation.roots`, numpy-free,
@@ -28,21 +29,21 @@ confined to a box that the argument-principle counts use.
 Inputs are checked once where they enter (the public functions); the
 private ``_`` functions trust them.
 """
-import math
 from dataclasses import dataclass
+import math
+
+from merlin_formation import gains
+from merlin_formation.model import check_finite, wrap
+from merlin_formation.roots import check_kdT as _check_kdT
+from merlin_formation.roots import critical_points as _critical_points
+from merlin_formation.roots import N_BRANCHES, rightmost_root, SNAP  # noqa: F401 (re-exported)
+from merlin_formation.roots import residual as _residual
+from merlin_formation.roots import rightmost_normalized as _rightmost_normalized
+from merlin_formation.roots import roots_normalized as _roots_normalized
 
 import numpy as np
 from scipy import optimize
 from scipy.integrate import cumulative_simpson
-
-from merlin_formation import gains
-from merlin_formation.model import check_finite, wrap
-from merlin_formation.roots import N_BRANCHES, SNAP, rightmost_root  # noqa: F401 (re-exported)
-from merlin_formation.roots import check_kdT as _check_kdT
-from merlin_formation.roots import critical_points as _critical_points
-from merlin_formation.roots import residual as _residual
-from merlin_formation.roots import rightmost_normalized as _rightmost_normalized
-from merlin_formation.roots import roots_normalized as _roots_normalized
 
 
 # --------------------------------------------------------------------------
@@ -68,7 +69,8 @@ def _check_T(T):
 # --------------------------------------------------------------------------
 
 def h(s, k, d, T):
-    """Characteristic quasi-polynomial of the PD loop (3.20).
+    """
+    Characteristic quasi-polynomial of the PD loop (3.20).
 
     ``h_{T,k,d}(s) = s + k e^{-sT} - d s e^{-sT}``, Eq. (3.21).
 
@@ -78,6 +80,7 @@ def h(s, k, d, T):
         Laplace variable [1/s].
     k, d, T : float
         Gain [1/s], derivative gain [-], delay [s].
+
     """
     s = np.asarray(s, dtype=complex)
     e = np.exp(-s * T)
@@ -85,7 +88,10 @@ def h(s, k, d, T):
 
 
 def g(z, kT, d):
-    """Normalized characteristic function ``g_{k,d}(z) = z + k e^{-z} - d z e^{-z}``, Eq. (3.22).
+    """
+    Evaluate the normalized characteristic function ``g_{k,d}(z)``, Eq. (3.22).
+
+    ``g_{k,d}(z) = z + k e^{-z} - d z e^{-z}``.
 
     ``kT`` is the normalized gain (the ``k`` of (3.22)).  ``g(Ts) = T h(s)``.
     """
@@ -94,7 +100,8 @@ def g(z, kT, d):
 
 
 def psi(a, d):
-    """Curve Psi of Definition 3.1: ``k(a) = d a - a e^a`` (normalized ``kT``).
+    """
+    Curve Psi of Definition 3.1: ``k(a) = d a - a e^a`` (normalized ``kT``).
 
     A real ``a`` is a root of (3.22) exactly when ``kT = Psi(a)``; for complex
     ``a`` the same holds (see the module docstring).
@@ -108,7 +115,8 @@ def _dpsi(z, d):
 
 
 def chain_abscissa(d, T=1.0):
-    """``ln|d| / T`` [1/s]: the real part the neutral root chain tends to.
+    """
+    ``ln|d| / T`` [1/s]: the real part the neutral root chain tends to.
 
     For large ``|s|``, (3.21) reduces to ``e^{sT} = d``; ``-inf`` for ``d == 0``
     (retarded case, no chain).
@@ -119,7 +127,8 @@ def chain_abscissa(d, T=1.0):
 
 
 def phi_curve(d, b_max=4.0 * math.pi, a_range=(-6.0, 1.0), n_b=400, n_a=500):
-    """Points of the curve Phi of Definition 3.1 (roots with ``b != 0``).
+    """
+    Points of the curve Phi of Definition 3.1 (roots with ``b != 0``).
 
     For each ``b`` on a grid in ``(0, b_max]``, Eq. (3.29)
     ``0 = d b - e^a b cos(b) - e^a a sin(b)`` is solved for every ``a`` in
@@ -131,6 +140,7 @@ def phi_curve(d, b_max=4.0 * math.pi, a_range=(-6.0, 1.0), n_b=400, n_a=500):
     k, a, b : ndarray
         Normalized gain ``kT``, real part ``a`` and imaginary part ``b`` of a
         root ``a + ib`` of (3.22) for ``(kT, d)``; sorted by ``b``.
+
     """
     d = _check_d(d)
     b = np.linspace(b_max / n_b, b_max, n_b)
@@ -152,7 +162,10 @@ def phi_curve(d, b_max=4.0 * math.pi, a_range=(-6.0, 1.0), n_b=400, n_a=500):
 
 
 def dominant_roots(k, d, T, count=6):
-    """The ``count`` rightmost isolated roots of (3.21) [1/s], ``imag >= 0``, rightmost first.
+    """
+    Return the ``count`` rightmost isolated roots of (3.21) [1/s], ``imag >= 0``.
+
+    Rightmost first.
 
     Conjugates are not listed.  For ``d != 0`` the chain of roots beyond
     these tends to ``ln|d|/T`` (:func:`chain_abscissa`).
@@ -167,7 +180,8 @@ def dominant_roots(k, d, T, count=6):
 # --------------------------------------------------------------------------
 
 def _root_box(kap, d, sigma):
-    """``(X, Y)``: every root of (3.22) with ``Re z >= sigma`` has ``Re z < X``, ``|Im z| < Y``.
+    """
+    ``(X, Y)``: every root of (3.22) with ``Re z >= sigma`` has ``Re z < X``, ``|Im z| < Y``.
 
     From ``|z|^2 (e^{2a} - d^2) = kT (kT - 2 d a)`` for a root ``a + ib``
     (``sigma > ln|d|``): on each grid interval ``[a_i, a_i+1]`` the right-hand
@@ -208,7 +222,8 @@ def _box_path(sigma, X, Y, step):
 
 
 def _count_right(kap, d, sigma, step=0.1, max_rounds=40):
-    """Number of roots of (3.22) with ``Re z > sigma`` (with multiplicity).
+    """
+    Count the roots of (3.22) with ``Re z > sigma`` (with multiplicity).
 
     Argument principle on the rectangle of :func:`_root_box`, using the
     conjugate symmetry (winding = 2 x the change of arg along the upper half).
@@ -235,7 +250,8 @@ def _count_right(kap, d, sigma, step=0.1, max_rounds=40):
 
 
 def count_roots_right(k, d, T, sigma=0.0):
-    """Number of roots of (3.21) with ``Re s > sigma`` [1/s], counted with multiplicity.
+    """
+    Count the roots of (3.21) with ``Re s > sigma`` [1/s], with multiplicity.
 
     Argument principle on a rectangle that provably contains every root
     right of ``sigma`` (see the module docstring).  ``sigma`` must lie right
@@ -248,6 +264,7 @@ def count_roots_right(k, d, T, sigma=0.0):
         If ``sigma <= ln|d|/T``.
     ArithmeticError
         If a root lies on ``Re s = sigma`` (the count is undefined there).
+
     """
     k, d, T = _check_kdT(k, d, T, positive_T=True)
     sigma = check_finite('sigma', sigma)
@@ -259,7 +276,8 @@ def count_roots_right(k, d, T, sigma=0.0):
 
 @dataclass(frozen=True)
 class RootReport:
-    """Rightmost root of (3.21) together with its verification.
+    """
+    Rightmost root of (3.21) together with its verification.
 
     ``rightmost`` is what :func:`rightmost_root` returns; ``supremum`` its
     real part; ``attained`` False when the supremum is the chain abscissa
@@ -287,7 +305,8 @@ class RootReport:
 
 
 def verify_rightmost(k, d, T, count=6, margin=1e-6):
-    """Rightmost root plus the other dominant roots, each verified.
+    """
+    Rightmost root plus the other dominant roots, each verified.
 
     Every listed root must have a relative residual below 1e-9, the
     argument-principle count right of ``supremum + margin/T`` must be zero,
@@ -300,6 +319,7 @@ def verify_rightmost(k, d, T, count=6, margin=1e-6):
     Returns
     -------
     RootReport
+
     """
     k, d, T = _check_kdT(k, d, T, positive_T=True)
     kap = k * T
@@ -329,7 +349,8 @@ def verify_rightmost(k, d, T, count=6, margin=1e-6):
 
 
 def root_count_chart(kT, d, sigma=0.0, step=0.1):
-    """Root counts of (3.22) right of ``Re z = sigma`` on a ``(d, kT)`` grid (Fig. 3.8).
+    """
+    Root counts of (3.22) right of ``Re z = sigma`` on a ``(d, kT)`` grid (Fig. 3.8).
 
     Parameters
     ----------
@@ -337,6 +358,10 @@ def root_count_chart(kT, d, sigma=0.0, step=0.1):
         Normalized gains.
     d : array_like, shape (m,)
         Derivative gains, ``|d| < 1`` and ``sigma > ln|d|``.
+    sigma : float
+        Abscissa of the line ``Re z = sigma`` right of which roots are counted.
+    step : float
+        Largest spacing of the vectorized path's points along the box edges.
 
     Returns
     -------
@@ -349,6 +374,7 @@ def root_count_chart(kT, d, sigma=0.0, step=0.1):
     Vectorized over ``kT``: one path per row of ``d`` (the union of the
     boxes), fixed step; points whose winding is not clearly an integer
     or whose path is too coarse are recounted with the adaptive path.
+
     """
     kT = np.asarray(kT, float).ravel()
     d = np.asarray(d, float).ravel()
@@ -385,7 +411,8 @@ def root_count_chart(kT, d, sigma=0.0, step=0.1):
 
 @dataclass(frozen=True)
 class Margins:
-    """Distance of ``(k, d, T)`` to the boundary of (3.15)/(3.23).
+    """
+    Distance of ``(k, d, T)`` to the boundary of (3.15)/(3.23).
 
     ``relative`` is :func:`merlin_formation.gains.margin` (``1 - kT/bound``);
     ``k_max`` [1/s] and ``delay_max`` [s] are the largest gain and delay
@@ -403,7 +430,8 @@ class Margins:
 
 
 def margins(k, d, T):
-    """Margins to the stability boundary, Eq. (3.15) (``d == 0``) or (3.23).
+    """
+    Margins to the stability boundary, Eq. (3.15) (``d == 0``) or (3.23).
 
     Reuses :func:`merlin_formation.gains.in_region` and
     :func:`merlin_formation.gains.margin`.
@@ -418,7 +446,8 @@ def margins(k, d, T):
 
 @dataclass(frozen=True)
 class Intersection:
-    """An intersection ``(k, a)`` of Psi and Phi (Lemma 3.2), normalized (``k = kT``).
+    """
+    An intersection ``(k, a)`` of Psi and Phi (Lemma 3.2), normalized (``k = kT``).
 
     ``b`` is the imaginary part of the complex root there (0 for the
     ``b = 0`` case); ``case`` is ``'b=0'`` (Eqs. (3.33)-(3.34)), ``'b!=0'``
@@ -433,7 +462,8 @@ class Intersection:
 
 
 def _lemma_b(L):
-    """Smallest ``b > 0`` with ``-L (1 - cos b) = b sin b`` (3.35), ``b`` not in ``2 pi Z``.
+    """
+    Smallest ``b > 0`` with ``-L (1 - cos b) = b sin b`` (3.35), ``b`` not in ``2 pi Z``.
 
     With ``t = b/2`` it reads ``tan t = 2 t / |L|``; the first solution lies
     in ``(0, pi/2)`` if ``|L| < 2``, else in ``(pi, 3 pi / 2)``.  For
@@ -452,7 +482,8 @@ def _lemma_b(L):
 
 
 def intersections(d):
-    """All intersection points of Psi and Phi for ``d`` (Lemma 3.2), normalized.
+    """
+    All intersection points of Psi and Phi for ``d`` (Lemma 3.2), normalized.
 
     * ``b = 0``: ``0 = 1 + a - d e^{-a}`` (3.34), i.e. ``a = W_j(d e) - 1``,
       and ``k = d a - a e^a`` (3.33); real only for ``d >= -e^-2``.
@@ -473,7 +504,8 @@ def intersections(d):
 
 
 def optimal_k(d, T=1.0):
-    """Gain that minimizes the rightmost real part for a given ``d`` (Lemma 3.2, Thm 3.3).
+    """
+    Gain that minimizes the rightmost real part for a given ``d`` (Lemma 3.2, Thm 3.3).
 
     ``min_k a~(kT, d) = max_i a_i`` over the intersections with ``k_i > 0``:
     ``a = W_0(d e) - 1`` for ``d >= -e^-2`` (3.33)-(3.34), otherwise
@@ -485,6 +517,7 @@ def optimal_k(d, T=1.0):
         Optimal gain [1/s].
     lambda0 : float
         The smallest stability exponent ``a / T`` [1/s] (Thm 3.4/3.5).
+
     """
     d = _check_d(d)
     T = _check_T(T)
@@ -521,7 +554,8 @@ def _simpson_matrix(m):
 
 
 def _method_of_steps(rate, x0, T, m, n_delays, stop=None, record=False, check_every=20):
-    """Integrate ``x'(t) = rate(x(t-T), x'(t-T))`` from the constant history ``x = x0``, ``x' = 0``.
+    """
+    Integrate ``x'(t) = rate(x(t-T), x'(t-T))`` from the constant history ``x = x0``, ``x' = 0``.
 
     Both equations integrated here, (3.20) and (3.41), have a right-hand side
     that only involves delayed values, so on each delay interval ``x`` is a
@@ -549,7 +583,8 @@ def _method_of_steps(rate, x0, T, m, n_delays, stop=None, record=False, check_ev
 
 
 def simulate_pd(k, d, T, t_end, m=64, x0=1.0):
-    """Solution of the PD loop (3.20) ``x' = -k x(t-T) + d x'(t-T)``, history ``x = x0``, ``x' = 0``.
+    """
+    Solution of the PD loop (3.20) ``x' = -k x(t-T) + d x'(t-T)``, history ``x = x0``, ``x' = 0``.
 
     Method of steps (:func:`scipy.integrate.cumulative_simpson`, ``m`` points
     per delay): an independent time-domain check of the characteristic roots.
@@ -558,6 +593,7 @@ def simulate_pd(k, d, T, t_end, m=64, x0=1.0):
     -------
     t, x : ndarray
         Time [s] and solution on ``[0, t_end]`` (rounded up to whole delays).
+
     """
     k, d, T = _check_kdT(k, d, T, positive_T=True)
     n = int(math.ceil(check_finite('t_end', t_end) / T))
@@ -570,7 +606,8 @@ def simulate_pd(k, d, T, t_end, m=64, x0=1.0):
 # --------------------------------------------------------------------------
 
 def internal_coefficients(v_leader, beta_leader, rho_d, alpha_d, wheelbase):
-    """``M`` and ``N`` of the internal dynamics (3.41) ``x' = M sin(x(t-T)) - N``.
+    """
+    ``M`` and ``N`` of the internal dynamics (3.41) ``x' = M sin(x(t-T)) - N``.
 
     ``M = v_L / (rho_d cos(alpha_d))``, ``N = v_L tan(beta_L) / l`` (3.41), both
     [1/s]; ``x = e_3 - alpha_d`` [rad].
@@ -587,6 +624,7 @@ def internal_coefficients(v_leader, beta_leader, rho_d, alpha_d, wheelbase):
         Desired bearing [rad], ``|alpha_d| < pi/2`` (Section 3.3.2).
     wheelbase : float
         ``l`` [m], ``> 0``.
+
     """
     v = check_finite('v_leader', v_leader)
     beta = check_finite('beta_leader', beta_leader)
@@ -609,7 +647,8 @@ def internal_coefficients(v_leader, beta_leader, rho_d, alpha_d, wheelbase):
 
 
 def leader_steering_bound(rho_d, alpha_d, wheelbase):
-    """Remark (a) of Section 3.3.2: ``|beta_L| < atan(l / (rho_d |cos(alpha_d)|))`` [rad].
+    """
+    Remark (a) of Section 3.3.2: ``|beta_L| < atan(l / (rho_d |cos(alpha_d)|))`` [rad].
 
     Equivalent to ``|N| < |M|`` in (3.41): two equilibria exist.
     """
@@ -623,7 +662,8 @@ def leader_steering_bound(rho_d, alpha_d, wheelbase):
 
 @dataclass(frozen=True)
 class Equilibrium:
-    """An equilibrium of (3.41) and its local stability (Thm 3.6).
+    """
+    An equilibrium of (3.41) and its local stability (Thm 3.6).
 
     ``x`` [rad] in ``[0, 2 pi)``; ``slope`` is ``M_hat`` of the linearization
     ``y' = slope * y(t - T)`` ((3.44)); ``stability`` is ``'stable'``,
@@ -662,7 +702,8 @@ def _local(name, x, slope, T):
 
 
 def internal_equilibria(M, N, T):
-    """Equilibria of (3.41) in ``[0, 2 pi)`` and their local stability, Thm 3.6.
+    """
+    Equilibria of (3.41) in ``[0, 2 pi)`` and their local stability, Thm 3.6.
 
     * ``|M| < |N|``: none.
     * ``|M| = |N|`` (relative tolerance 1e-12): ``x_e = sgn(N/M) pi/2``, semi-stable.
@@ -678,6 +719,7 @@ def internal_equilibria(M, N, T):
     case : str
         ``'|M|<|N|'``, ``'|M|=|N|'`` or ``'|M|>|N|'``.
     equilibria : list of Equilibrium
+
     """
     M, N, T = _check_MNT(M, N, T)
     if abs(abs(M) - abs(N)) <= 1e-12 * abs(M):
@@ -692,7 +734,8 @@ def internal_equilibria(M, N, T):
 
 
 def heading_offset(x):
-    """Follower-minus-leader heading ``theta_F - theta_L`` [rad] at ``x`` of (3.41).
+    """
+    Follower-minus-leader heading ``theta_F - theta_L`` [rad] at ``x`` of (3.41).
 
     On the zero dynamics ``alpha = alpha_d``, so ``x = phi - alpha_d =
     theta_F - theta_L + pi`` by (3.1); the result is wrapped to ``[-pi, pi)``.
@@ -705,7 +748,10 @@ def _internal_rate(M, N):
 
 
 def _attracted(nu, T, n_initial, m, tol, t_scale):
-    """For ``x' = -sin(x(t-T)) - nu`` (normalized ``M = -1``): does every constant start converge?
+    """
+    Tell whether every constant start converges, for ``x' = -sin(x(t-T)) - nu``.
+
+    Normalized: ``M = -1``.
 
     ``nu`` and ``T`` are arrays of one shape; returns a bool array.  A
     trajectory counts as converged when, over one whole delay interval, it
@@ -731,7 +777,8 @@ def _attracted(nu, T, n_initial, m, tol, t_scale):
 
 def attraction_delay_normalized(nu, n_initial=24, m=12, tol=0.05, rounds=4, points=7,
                                 horizon=300.0):
-    """``tau_a(nu) = |M| T_a(M, N)`` for ``nu = |N/M| < 1`` (Fig. 3.11), vectorized over ``nu``.
+    """
+    ``tau_a(nu) = |M| T_a(M, N)`` for ``nu = |N/M| < 1`` (Fig. 3.11), vectorized over ``nu``.
 
     Rescaling time by ``|M|`` and the symmetries ``x -> x + pi`` (``M -> -M``)
     and ``x -> -x`` (``N -> -N``) make ``|M| T_a`` a function of ``|N/M|``
@@ -765,7 +812,8 @@ def attraction_delay_normalized(nu, n_initial=24, m=12, tol=0.05, rounds=4, poin
 
 @dataclass(frozen=True)
 class Attraction:
-    """Numerical delay bound for global attraction of (3.41) (Fig. 3.11).
+    """
+    Numerical delay bound for global attraction of (3.41) (Fig. 3.11).
 
     ``T_a`` [s] (lower estimate); ``T_local`` [s] = ``pi / (2 sqrt(M^2 - N^2))``,
     the local bound of Thm 3.6 (``T_a <= T_local``).
@@ -776,7 +824,8 @@ class Attraction:
 
 
 def attraction_delay(M, N, **kw):
-    """``T_a(M, N)`` [s]: largest delay for which every constant initial function converges.
+    """
+    ``T_a(M, N)`` [s]: largest delay for which every constant initial function converges.
 
     Integrates (3.41) by the method of steps from ``x = c`` on ``[-T, 0]`` for
     ``c`` spread over ``[0, 2 pi)``; see :func:`attraction_delay_normalized`
@@ -791,7 +840,8 @@ def attraction_delay(M, N, **kw):
 
 
 def simulate_internal(M, N, T, c, t_end, m=32):
-    """Solution of (3.41) from the constant initial function ``x = c`` on ``[-T, 0]``.
+    """
+    Solution of (3.41) from the constant initial function ``x = c`` on ``[-T, 0]``.
 
     Returns ``(t, x)`` [s, rad] on ``[0, t_end]`` (method of steps, ``m``
     points per delay).

@@ -5,7 +5,8 @@ import numpy as np
 
 
 def summarize(t, rho, alpha, settle_time, rho_d, alpha_d):
-    """Mean and standard deviation of ``rho`` [m] and ``alpha`` [rad] for ``t >= settle_time``.
+    """
+    Mean and standard deviation of ``rho`` [m] and ``alpha`` [rad] for ``t >= settle_time``.
 
     Returns
     -------
@@ -13,6 +14,7 @@ def summarize(t, rho, alpha, settle_time, rho_d, alpha_d):
         ``rho_mean, rho_std, alpha_mean, alpha_std, rho_d, alpha_d`` (m, rad)
         and ``samples``, the number of samples used.  With no samples the
         statistics are ``nan``.
+
     """
     t = np.asarray(t, dtype=float)
     mask = t >= settle_time

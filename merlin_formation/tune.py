@@ -1,8 +1,9 @@
-"""``merlin tune``: delay-stability analysis and gain design (Sections 3.4-3.6).
+r"""
+``merlin tune``: delay-stability analysis and gain design (Sections 3.4-3.6).
 
     merlin tune --delay 0.8                         # recommended P and PD gains
     merlin tune --delay 0.8 --k 1.2 --d -0.135      # check given gains
-    merlin tune --internal --v-leader 0.5 --beta-leader 0.087 --rho-d 1.5 \\
+    merlin tune --internal --v-leader 0.5 --beta-leader 0.087 --rho-d 1.5 \
         --alpha-d 0.52 --wheelbase 0.25 --delay 0.8  # internal dynamics, Thm 3.6
     merlin tune --delay 0.8 --closed-loop [--k K --d D]  # measured decay of the formation
     merlin tune --delay 0.8 --closed-loop --model linear --k K --d D  # ... of (3.20) itself
@@ -209,7 +210,7 @@ def internal(v_leader, beta_leader, rho_d, alpha_d, wheelbase, T):
 
 
 def _profile(v, T, ts):
-    """The delay profile's :class:`DelayConfig` and its JSON description."""
+    """Return the delay profile's :class:`DelayConfig` and its JSON description."""
     dly = CL.delay_profile(T, ts, v['delay_min'], v['hold_time'], v['loss'], v['seed'])
     desc = {'kind': 'constant' if dly.delay_min == dly.delay_max else 'piecewise_constant',
             'delay_min': dly.delay_min, 'delay_max': dly.delay_max,
@@ -566,7 +567,8 @@ def _validate_closed_loop(ns, T):
 
 
 def _join_negative_values(argv, parser):
-    """``--d -1e-3`` -> ``--d=-1e-3``.
+    """
+    ``--d -1e-3`` -> ``--d=-1e-3``.
 
     argparse takes only ``-1`` / ``-0.5``-like tokens for negative numbers;
     ``-1e-3``, ``-inf`` or ``-nan`` after an option would be read as an

@@ -1,4 +1,5 @@
-"""Figures like 3.7-3.11 for ``merlin tune --plot DIR`` (matplotlib, Agg).
+"""
+Figures like 3.7-3.11 for ``merlin tune --plot DIR`` (matplotlib, Agg).
 
 Every function writes one PNG and returns its path; the chosen point (the
 gains or the formation being analysed) is marked with a red star.  All
@@ -8,14 +9,13 @@ import math
 import os
 
 import matplotlib
-import numpy as np
 
 matplotlib.use('Agg')
-import matplotlib.pyplot as plt  # noqa: E402
 from matplotlib.colors import LogNorm  # noqa: E402
-
+import matplotlib.pyplot as plt  # noqa: E402
 from merlin_formation import gains  # noqa: E402
 from merlin_formation import stability as S  # noqa: E402
+import numpy as np  # noqa: E402
 
 _E2 = math.exp(-2.0)
 _STAR = dict(marker='*', color='red', ms=14, mec='k', zorder=5, ls='none')
@@ -29,7 +29,8 @@ def _save(fig, path):
 
 
 def plot_p_chart(path, T, k):
-    """Fig. 3.7: P-type stability chart in the ``(T, k)`` plane, Eq. (3.15) and curves (3.16)-(3.17).
+    """
+    Fig. 3.7: P-type stability chart in the ``(T, k)`` plane, Eq. (3.15) and curves (3.16)-(3.17).
 
     The crossing curves are ``k T = pi/2 + 2 pi m`` (roots ``+-ik`` on the
     imaginary axis); below the first one all roots are in C-.
@@ -55,7 +56,8 @@ def plot_p_chart(path, T, k):
 
 
 def plot_pd_chart(path, kT, d, n=160):
-    """Fig. 3.8: PD-type chart in the ``(d, kT)`` plane with root counts and curves (3.25).
+    """
+    Fig. 3.8: PD-type chart in the ``(d, kT)`` plane with root counts and curves (3.25).
 
     Colour: number of roots with ``Re > 0`` (argument principle,
     :func:`merlin_formation.stability.root_count_chart`).
@@ -81,7 +83,8 @@ def plot_pd_chart(path, kT, d, n=160):
 
 
 def _kT_grid(n, *ds):
-    """``n`` gains in ``(0, 2]`` plus the optimum of each ``d`` (the cusp of ``a~``, Thm 3.3).
+    """
+    ``n`` gains in ``(0, 2]`` plus the optimum of each ``d`` (the cusp of ``a~``, Thm 3.3).
 
     Without the optimum a sampled curve misses the minimum (e.g. ``-2`` at
     ``d = -e^-2``, Thm 3.5) by a sizeable amount: ``a~`` has a square-root
@@ -113,7 +116,8 @@ def _k_a_panel(ax, d, chosen=None):
 
 
 def plot_k_a_plane(path, kT, d):
-    """Fig. 3.9: roots of ``g_{k,d}`` in the ``k-a`` plane: Psi, Phi, Lemma 3.2 points.
+    """
+    Fig. 3.9: roots of ``g_{k,d}`` in the ``k-a`` plane: Psi, Phi, Lemma 3.2 points.
 
     Panels for the dissertation's ``d = e^-2, -0.3, -0.1, 0, -e^-2`` and the
     chosen ``d`` with the chosen ``(kT, a~)``.
@@ -149,7 +153,8 @@ def plot_rightmost(path, kT, d):
 
 
 def plot_attraction(path, M=None, N=None, n_nu=12, M_max=2.0):
-    """Fig. 3.11: ``T_a(M, N)`` [s] for ``M < 0`` (the map for ``M > 0`` is its mirror).
+    """
+    Fig. 3.11: ``T_a(M, N)`` [s] for ``M < 0`` (the map for ``M > 0`` is its mirror).
 
     ``T_a(M, N) = tau_a(|N/M|) / |M|``, ``tau_a`` from
     :func:`merlin_formation.stability.attraction_delay_normalized` on
@@ -176,7 +181,8 @@ def plot_attraction(path, M=None, N=None, n_nu=12, M_max=2.0):
 
 
 def gain_figures(directory, T, k, d, k_p=None):
-    """Write Figs. 3.7-3.10 for the gains ``(k, d)`` and delay ``T`` into ``directory``.
+    """
+    Write Figs. 3.7-3.10 for the gains ``(k, d)`` and delay ``T`` into ``directory``.
 
     Fig. 3.7 (P-type) marks ``k_p`` when given (the recommended P gain),
     else ``k``.

@@ -2,6 +2,11 @@
 import os
 import tempfile
 
+# the DDS tests' shared fixtures, for every test module
+from rosutil import node_process, ros_node
+
+__all__ = ['node_process', 'ros_node']
+
 _worker = os.environ.get('PYTEST_XDIST_WORKER', 'gw0')
 _index = int(_worker[2:]) if _worker[2:].isdigit() else 0
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'

@@ -1,4 +1,5 @@
-"""Issue 10: the attacks on the bridge, against real nodes over UDP on 127.0.0.1.
+"""
+Issue 10: the attacks on the bridge, against real nodes over UDP on 127.0.0.1.
 
 Each test plays the attacker on the robots' network, knowing the protocol:
 raw UDP from the test process, captured frames, forged source ports (on
@@ -15,17 +16,18 @@ import time
 
 import pytest
 
-from merlin_bridge.protocol import U32_MAX, CommandFrame, Sender, StateFrame, to_us
-
 rclpy = pytest.importorskip('rclpy')
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
+from merlin.ros_util import odom_to_state  # noqa: E402,I100
+from merlin_bridge.protocol import (CommandFrame, Sender, StateFrame, to_us,  # noqa: E402
+                                    U32_MAX)
 from nav_msgs.msg import Odometry  # noqa: E402
-
-from merlin.ros_util import odom_to_state  # noqa: E402
-# the fixtures (peer_factory, procs, ros) and helpers of the bridge's DDS tests
-from test_bridge_ros import KEY, KEY_HEX, every, wait_matched  # noqa: E402
-from test_bridge_ros import peer_factory, procs, ros  # noqa: E402,F401
+# the helpers and (imported for pytest) the fixtures peer_factory, procs, ros of the
+# bridge's DDS tests
+from test_bridge_ros import every, KEY, KEY_HEX, wait_matched  # noqa: E402
+from test_bridge_ros import (fixture_peer_factory, fixture_procs,  # noqa: E402,F401
+                             fixture_ros)
 
 ROBOT = 4
 
@@ -42,7 +44,7 @@ def diag(ros, name):
 
 
 def endpoint(ros, ns, proc, not_this=None):
-    """The emulator's ``(host, port)`` from its diagnostics (a restarted one: a new port)."""
+    """Return the emulator's ``(host, port)`` from its diagnostics (a restarted one: a new port)."""
     def new_endpoint():
         e = diag(ros, f'{ns}/robot_emulator').get('endpoint')
         return e if e and e != not_this else None
@@ -54,10 +56,14 @@ def endpoint(ros, ns, proc, not_this=None):
 
 def test_recording_replayed_into_a_restarted_emulator_is_refused(ros, procs, peer_factory,
                                                                  tmp_path):
-    """The attack of item 1: 3 s of an authenticated COMMAND session at 1 m/s, recorded,
+    """
+    Refuse a recorded session replayed into a restarted emulator (item 1).
+
+    3 s of an authenticated COMMAND session at 1 m/s, recorded,
     replayed into a freshly restarted ``robot_emulator`` -- from the station's own address
     and port (a forged source) and from another port.  Nothing is accepted, the robot does
-    not move, and its telemetry goes to the station's fixed port only (item 7)."""
+    not move, and its telemetry goes to the station's fixed port only (item 7).
+    """
     key = key_file(tmp_path)
     station = peer_factory(ROBOT, KEY)
     attacker = peer_factory(ROBOT, KEY)
@@ -115,10 +121,14 @@ def test_recording_replayed_into_a_restarted_emulator_is_refused(ros, procs, pee
 # -- items 2 and 8: reflected frames; sequence numbers across the wrap ----------------------------
 
 def test_bridge_refuses_its_own_frames_and_takes_the_wrap(ros, procs, peer_factory, tmp_path):
-    """Item 2: the bridge's own (authenticated) COMMAND frames sent back to it from the robot's
+    """
+    Refuse the bridge's own frames (item 2) and take the sequence wrap (item 8).
+
+    Item 2: the bridge's own (authenticated) COMMAND frames sent back to it from the robot's
     address (the robot is not running): all refused, nothing changes, the link stays down.
     Item 8: STATE frames across the 2**32 wrap, one reordered across it, all stamped alike:
-    every one accepted."""
+    every one accepted.
+    """
     robot = peer_factory(ROBOT, KEY)
     bridge = procs('bridge', '/mirror', bind_address='127.0.0.1', bind_port=0,
                    peer_address='127.0.0.1', peer_port=robot.port, robot_id=ROBOT,
@@ -167,11 +177,15 @@ def test_bridge_refuses_its_own_frames_and_takes_the_wrap(ros, procs, peer_facto
 # -- items 3 and 4: one forged far-future frame; a flood from a wrong peer ------------------------
 
 def test_forged_frame_cannot_wedge_and_a_flood_is_counted(ros, procs, peer_factory):
-    """Item 3, the attack as found: one unauthenticated frame with sequence 0xFFFFFFFF and a
+    """
+    Refuse a forged frame without wedging (item 3), count a flood (item 4).
+
+    Item 3, the attack as found: one unauthenticated frame with sequence 0xFFFFFFFF and a
     far-future stamp, from the robot's address: refused, no impossible odom stamp, real frames
     keep coming through.  Item 4: a burst of datagrams from a wrong peer is refused and every
     datagram is counted (refused, or dropped in the kernel), refusals are logged at most once
-    a second, and real frames still get through."""
+    a second, and real frames still get through.
+    """
     robot = peer_factory(ROBOT)
     bridge = procs('bridge', '/wedge', bind_address='127.0.0.1', bind_port=0,
                    peer_address='127.0.0.1', peer_port=robot.port, robot_id=ROBOT,

@@ -1,13 +1,13 @@
 """Pure logic of the bridge and the emulator: Station, RobotModel, parameter checks."""
 import math
 
-import pytest
-
 from merlin_bridge import params
 from merlin_bridge.emulator import RobotModel
 from merlin_bridge.protocol import CommandFlags, StateFlags
-from merlin_bridge.station import ESTOP, HEARTBEAT, STOP, Station
+from merlin_bridge.station import ESTOP, HEARTBEAT, Station, STOP
 from merlin_formation.model import Limits, State, step
+
+import pytest
 
 LIMITS = Limits(wheelbase=0.25, v_max=1.0, beta_max=0.5)
 

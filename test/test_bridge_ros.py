@@ -1,4 +1,5 @@
-"""The ``bridge`` and ``robot_emulator`` nodes as real processes over DDS, UDP and a pty.
+"""
+The ``bridge`` and ``robot_emulator`` nodes as real processes over DDS, UDP and a pty.
 
 Each test starts its node processes with ``python -m merlin <executable>``
 and always kills them.  The processes and the test's own ROS context use
@@ -20,19 +21,16 @@ import time
 
 import pytest
 
-from merlin_bridge.protocol import (AuthKey, CommandFlags, CommandFrame, HeartbeatFrame,
-                                    Sender, StateFlags, StateFrame, decode,
-                                    to_us)
-
 rclpy = pytest.importorskip('rclpy')
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
-from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
+from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402,I100
 from geometry_msgs.msg import TwistStamped  # noqa: E402
+from merlin.ros_util import diag_values, fill_cmd, odom_to_state, stamp_to_sec  # noqa: E402
+from merlin_bridge.protocol import (AuthKey, CommandFlags, CommandFrame, decode,  # noqa: E402
+                                    HeartbeatFrame, Sender, StateFlags, StateFrame, to_us)
 from nav_msgs.msg import Odometry  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
-
-from merlin.ros_util import diag_values, fill_cmd, odom_to_state, stamp_to_sec  # noqa: E402
 
 WAIT = 30.0              # [s] upper bound of any one wait (discovery takes ~3 s)
 _WORKER = os.environ.get('PYTEST_XDIST_WORKER', 'gw0')
@@ -87,9 +85,12 @@ class Proc:
         self.log.close()
 
 
-@pytest.fixture
-def procs(tmp_path):
-    """``procs(executable, namespace, **params)`` starts a node; all are stopped at the end.
+@pytest.fixture(name='procs')
+def fixture_procs(tmp_path):
+    """
+    Start node processes; all are stopped at the end.
+
+    ``procs(executable, namespace, **params)`` starts a node.
 
     ``procs.args(executable, label, ros_args)`` starts one with ready-made arguments.
     """
@@ -128,7 +129,7 @@ class Harness:
             self.diag[status.name] = (status, diag_values(status))
 
     def status(self, name_prefix):
-        """The newest diagnostics values of the status whose name starts with the prefix."""
+        """Return the newest diagnostics values of the status whose name starts with the prefix."""
         for name, (_, values) in self.diag.items():
             if name.startswith(name_prefix):
                 return values
@@ -162,8 +163,8 @@ class Harness:
         rclpy.shutdown(context=self.context)
 
 
-@pytest.fixture
-def ros():
+@pytest.fixture(name='ros')
+def fixture_ros():
     h = Harness()
     yield h
     h.close()
@@ -201,8 +202,8 @@ class FakePeer:
         self.sock.close()
 
 
-@pytest.fixture
-def peer_factory():
+@pytest.fixture(name='peer_factory')
+def fixture_peer_factory():
     made = []
 
     def make(robot_id, key=None):
@@ -215,7 +216,8 @@ def peer_factory():
 
 
 def every(period, action):
-    """``also`` callback for :meth:`Harness.spin_until`: run ``action()`` every ``period`` s.
+    """
+    ``also`` callback for :meth:`Harness.spin_until`: run ``action()`` every ``period`` s.
 
     DDS may report a match a moment before the first sample can get through,
     so a test repeats what it sends until the effect shows.
@@ -499,7 +501,8 @@ HIL_STD_MAX = 0.02       # [m] rho_std after settling
 
 
 def hil_scenario(tmp_path):
-    """``config/v_formation.yaml`` cut down to the leader and one follower, merlin2.
+    """
+    ``config/v_formation.yaml`` cut down to the leader and one follower, merlin2.
 
     PD (3.19) with the Thm 3.5 gains under piecewise-constant 0.4-0.8 s
     delays (the offline simulator draws the same delays): the follower
@@ -528,7 +531,8 @@ def hil_scenario(tmp_path):
 @pytest.mark.parametrize('transport', ['udp', 'serial'])
 def test_follower_through_bridge_and_emulator_matches_the_offline_simulator(
         tmp_path, transport):
-    """follower -> bridge -> UDP or pty -> emulator -> bridge -> odom, against the offline result.
+    """
+    Follower -> bridge -> UDP or pty -> emulator -> bridge -> odom, against the offline result.
 
     Runs the documented command (docs/bridge.md), ``merlin hil``:
     ``sim`` simulates the leader only and drives ``/clock`` at real-time

@@ -1,4 +1,5 @@
-"""``merlin param`` and ``merlin topic``: the venv's stand-ins for ``ros2 param`` / ``ros2 topic``.
+"""
+``merlin param`` and ``merlin topic``: the venv's stand-ins for ``ros2 param`` / ``ros2 topic``.
 
 The DDS tests run the tool as a process against a node of the test itself
 (spun while the tool runs), so each costs one short process start.
@@ -7,13 +8,12 @@ import subprocess
 
 import pytest
 
-from rosutil import merlin_cmd, ros_node, spin_until  # noqa: F401  (fixtures)
-
 rclpy = pytest.importorskip('rclpy')
 
-from merlin import param as P  # noqa: E402
+from merlin import param as P  # noqa: E402,I100
 from merlin import ros_util  # noqa: E402
 from merlin import topic as TP  # noqa: E402
+from rosutil import merlin_cmd, spin_until  # noqa: E402
 
 LIMIT = 50.0      # the test node's own validator refuses k above this
 
@@ -33,8 +33,8 @@ def _tool(node, *argv, timeout=60):
 
 
 @pytest.fixture
-def param_node(ros_node):  # noqa: F811 (fixture)
-    """The test node with ``k`` in [0, 100] (descriptor) refused above LIMIT (validator)."""
+def param_node(ros_node):
+    """Make the test node with ``k`` in [0, 100] (descriptor) refused above LIMIT (validator)."""
     ros_util.declare(ros_node, 'k', 1.0, 'a gain', unit='1/s', low=0.0, high=100.0)
 
     def check(changes):
@@ -93,7 +93,7 @@ def test_param_labels_follow_ros2_param_get():
 
 
 @pytest.mark.ros
-def test_topic_pub_once_reaches_a_subscriber(ros_node):  # noqa: F811 (fixture)
+def test_topic_pub_once_reaches_a_subscriber(ros_node):
     from geometry_msgs.msg import TwistStamped
     got = []
     ros_node.create_subscription(TwistStamped, '/merlin_t/cmd_vel', got.append, 10)
@@ -111,7 +111,7 @@ def test_topic_pub_once_reaches_a_subscriber(ros_node):  # noqa: F811 (fixture)
 
 
 @pytest.mark.ros
-def test_topic_list_shows_types(ros_node):  # noqa: F811 (fixture)
+def test_topic_list_shows_types(ros_node):
     from nav_msgs.msg import Odometry
     ros_node.create_publisher(Odometry, '/merlin_t/odom', 10)
     code, out, err = _tool(ros_node, 'topic', 'list', '-t', '--spin-time', '3.0')

@@ -1,4 +1,5 @@
-"""Measured closed-loop decay (issue 12, section 1): the library behind ``merlin tune --closed-loop``.
+"""
+Measured closed-loop decay (issue 12, section 1): the library behind ``merlin tune --closed-loop``.
 
 Known answers: the method of steps in closed form on the first delay
 intervals, the exact exponential for ``T = 0``, the rightmost root of (3.21)
@@ -8,15 +9,15 @@ from :func:`scipy.special.lambertw` (``d = 0``) or from a Newton polish of
 """
 import math
 
-import numpy as np
-import pytest
-from scipy.special import lambertw
-
 from merlin_formation import closed_loop as C
 from merlin_formation import gains as G
 from merlin_formation import offline
 from merlin_formation import scenario as SC
-from merlin_formation.model import State, formation_outputs, step
+from merlin_formation.model import formation_outputs, State, step
+
+import numpy as np
+import pytest
+from scipy.special import lambertw
 
 T8 = 0.8
 

@@ -1,14 +1,14 @@
 """Laws (3.4)/(3.11)/(3.12)/(3.19), guards, history and rules 2-4 of the follower."""
 import math
 
-import numpy as np
-import pytest
-
 from merlin_formation.control import (Follower, FollowerConfig, Gains, io_linearization,
                                       p_law, pd_law, validate_follower)
 from merlin_formation.history import StateHistory
-from merlin_formation.model import (Limits, State, formation_outputs, formation_rates, step,
+from merlin_formation.model import (formation_outputs, formation_rates, Limits, State, step,
                                     yaw_rate)
+
+import numpy as np
+import pytest
 
 L = 0.5
 BIG = Limits(L, 1e6, 1.5707)

@@ -150,7 +150,9 @@ def test_summary_fields_and_windows():
 def test_cli_json(capsys):
     assert O.main(['static', '--json', '--agents', '3', '--duration', '1']) == 0
     out = json.loads(capsys.readouterr().out)
-    assert out['N'] == 3 and len(out['agents']) == 3 and 'radial_rms' in out
+    assert out['N'] == 3 and len(out['agents']) == 3
+    assert out['radial_rms'] is None                 # no settled window in 1 s: null, not NaN
+    assert out['min_distance'] > 0
 
 
 @pytest.mark.parametrize('argv, msg', [(['static', '--agents', '2'], '--agents must be >= 3'),

@@ -1,7 +1,7 @@
 """Piecewise-constant delays and the delay line (rules 1 and 4 of 3.7)."""
-import pytest
-
 from merlin_formation.delay import DelayConfig, DelayLine, PiecewiseConstantDelay, round_up_to_period
+
+import pytest
 
 
 @pytest.mark.parametrize('d,expect', [(0.0, 0.0), (0.4, 0.4), (0.4000001, 0.5), (0.41, 0.5),

@@ -1,12 +1,10 @@
 """``merlin echo``: the venv's stand-in for ``ros2 topic echo``."""
+from merlin import echo
 import pytest
+from rosutil import spin_until
 import yaml
 
-from rosutil import node_process, ros_node, spin_until  # noqa: F401  (fixtures)
-
 rclpy = pytest.importorskip('rclpy')
-
-from merlin import echo  # noqa: E402
 
 
 def _odom():

@@ -1,4 +1,5 @@
-"""Fuzzing the v1 decoder and the serial framer (docs/protocol.md, "no corrupt frame accepted").
+"""
+Fuzzing the v1 decoder and the serial framer (docs/protocol.md, "no corrupt frame accepted").
 
 At least 10**6 decodes in total, split into shards that pytest-xdist runs in
 parallel, seeded so that every run sees the same inputs.  What is asserted:
@@ -24,12 +25,14 @@ import math
 import os
 import random
 
-import pytest
-
+from merlin_bridge import link as L
 from merlin_bridge import protocol as P
-from merlin_bridge.protocol import (AuthKey, CommandFrame, EstopFrame, HeartbeatFrame,
-                                    ProtocolError, Reason, Sender, StateFrame, StreamFramer,
-                                    decode)
+from merlin_bridge.emulator import RobotModel
+from merlin_bridge.protocol import (AuthKey, CommandFrame, decode, EstopFrame, HeartbeatFrame,
+                                    ProtocolError, Reason, Sender, StateFrame, StreamFramer)
+from merlin_formation.model import Limits
+
+import pytest
 
 TOTAL = int(os.environ.get('MERLIN_FUZZ_FRAMES', '1000000'))
 SHARDS = 4
@@ -39,7 +42,11 @@ TAIL = 1e-9
 
 
 def corpus(rng, n=48):
-    """Valid frames of every type, both directions, with and without a tag: ``[(bytes, key)]``."""
+    """
+    Return valid frames of every type, both directions, with and without a tag.
+
+    A list ``[(bytes, key)]``.
+    """
     out = []
     for i in range(n):
         key = KEY if i % 2 else None
@@ -65,7 +72,7 @@ def corpus(rng, n=48):
 
 
 def reseal(data, key):
-    """New tag (if keyed) and CRC over modified bytes."""
+    """Recompute the tag (if keyed) and the CRC over modified bytes."""
     body = bytearray(data[:-2])
     if key is not None:
         body[-16:] = key.tag(bytes(body[:-16]))
@@ -122,7 +129,7 @@ GUARANTEED = (flip_bits, burst, truncate, extend, insert, delete, structural)
 
 
 def semantic(rng, data, key):
-    """A value the format can carry but v1 forbids, with CRC (and tag) recomputed."""
+    """Draw a value the format can carry but v1 forbids, with CRC (and tag) recomputed."""
     out = bytearray(data)
     msg_type = data[3]
     options = ['header_flags']
@@ -180,7 +187,7 @@ BEHIND_CRC = {Reason.BAD_CRC, Reason.BAD_AUTH, Reason.NON_FINITE, Reason.BAD_VAL
 
 
 def try_decode(data, key, stats):
-    """``(accepted, reached_crc)``; refusals counted by reason in ``stats``."""
+    """Return ``(accepted, reached_crc)``; refusals counted by reason in ``stats``."""
     try:
         frame = decode(data, key)
     except ProtocolError as exc:
@@ -295,7 +302,8 @@ def test_poisson_bound():
 
 @pytest.mark.slow
 def test_fuzz_framer_recovers_good_frames():
-    """20,000 good frames in a stream of garbage, truncated and bit-flipped frames.
+    """
+    20,000 good frames in a stream of garbage, truncated and bit-flipped frames.
 
     A false candidate can pass the CRC (rate 2**-16) and swallow up to two
     good frames; such collisions are counted, bounded, and must account for
@@ -383,10 +391,6 @@ def test_fuzz_framer_recovers_good_frames():
 # keyed frame accepted without its tag; state changed by a refused frame
 # (the window, link monitor and peer are written only after every check).
 
-from merlin_bridge import link as L                               # noqa: E402
-from merlin_bridge.emulator import RobotModel                    # noqa: E402
-from merlin_formation.model import Limits                        # noqa: E402
-
 PATH_RUNS = int(os.environ.get('MERLIN_FUZZ_PATH_RUNS', '150'))
 PATH_STEPS = 250
 TOL = 0.5                        # [s] max_clock_offset of the fuzzed receiver
@@ -465,7 +469,7 @@ class PathWorld:
         return forged_frame(rng, self, None), PEER          # a made-up frame, no key
 
     def insider(self):
-        """A frame with any field changed and a valid tag (or none needed: no key)."""
+        """Draw a frame with any field changed and a valid tag (or none needed: no key)."""
         rng = self.rng
         if self.captured and rng.randrange(3) == 0:
             data = bytearray(rng.choice(self.captured))
@@ -524,7 +528,7 @@ def payload(rng, cls):
 
 
 def forged_frame(rng, world, key):
-    """A frame made from scratch: any type, direction, robot id, sequence and stamp."""
+    """Draw a frame made from scratch: any type, direction, robot id, sequence and stamp."""
     cls = rng.choice((StateFrame, CommandFrame, HeartbeatFrame, EstopFrame))
     from_robot = cls.FROM if cls.FROM is not None else rng.random() < 0.5
     robot = ROBOT if rng.random() < 0.8 else rng.randrange(65536)

@@ -1,10 +1,10 @@
 """Closed-form stability regions (3.15), (3.23) and optimal gains (Thm 3.4, 3.5)."""
 import math
 
-import pytest
-
 from merlin_formation.gains import (check_gain, in_region, margin, optimal_p, optimal_pd,
                                     p_rightmost_root, pd_bound)
+
+import pytest
 
 EPS = 1e-6
 

@@ -2,10 +2,10 @@
 import itertools
 import random
 
-import pytest
+from merlin.lockstep import (AckedInput, AnswerTracker, DirectInput, next_step_ns, step_ns,
+                             StepGate, WATCHDOG)
 
-from merlin.lockstep import (WATCHDOG, AckedInput, AnswerTracker, DirectInput, StepGate,
-                             next_step_ns, step_ns)
+import pytest
 
 TS = 0.1
 
@@ -18,8 +18,11 @@ def test_step_stamps_are_the_sim_s_k_times_ts_in_integer_nanoseconds():
 
 
 def _acked_events(steps, released):
-    """Events a follower sees for ``steps`` steps when its buffer releases ``released[k]``
-    messages at step k: (kind, step, payload)."""
+    """
+    Return the events a follower sees for ``steps`` steps: (kind, step, payload).
+
+    Its buffer releases ``released[k]`` messages at step k.
+    """
     ev, seq = [], 0
     for k in range(steps):
         ev.append(('own', k, f'own{k}'))
@@ -139,3 +142,25 @@ def test_acks_of_steps_already_computed_are_forgotten(released_first):
     assert inp.ready(step_ns(1, TS))
     inp.take(step_ns(1, TS))
     assert inp.acks == {}
+
+
+def test_observer_progress_is_the_slowest_live_stream_reported_every_few_steps():
+    from merlin.lockstep import ObserverProgress, ObserverWindow
+    p = ObserverProgress(['a', 'b'], TS, every=5, dead_after=12)
+    assert p.on_stamp('a', step_ns(3, TS)) is None            # b has not spoken yet
+    assert p.on_stamp('b', step_ns(1, TS)) == step_ns(1, TS)
+    assert p.on_stamp('b', step_ns(5, TS)) is None             # a (3) holds it back
+    assert p.on_stamp('a', step_ns(6, TS)) is None             # 5: 4 steps since 1
+    assert p.on_stamp('b', step_ns(6, TS)) == step_ns(6, TS)  # 6: 5 steps since 1
+    assert p.on_stamp('a', step_ns(6, TS)) is None             # repeats change nothing
+    assert p.final() == step_ns(6, TS)
+    # b stops (a dropped robot): once it is more than 12 steps behind it no longer counts
+    assert p.on_stamp('a', step_ns(18, TS)) is None and p.final() == step_ns(6, TS)
+    assert p.on_stamp('a', step_ns(19, TS)) == step_ns(19, TS)
+    w = ObserverWindow(['/monitor'], step_ns(25, TS))
+    assert w.lagging(step_ns(25, TS)) == []                    # nothing needed yet
+    assert w.lagging(step_ns(26, TS)) == ['/monitor']
+    w.on_progress('/monitor', step_ns(1, TS))
+    assert w.lagging(step_ns(26, TS)) == [] and w.lagging(step_ns(27, TS)) == ['/monitor']
+    w.on_progress('/someone_else', step_ns(100, TS))
+    assert list(w.progress) == ['/monitor']

@@ -1,12 +1,12 @@
 """Kinematics (2.20), limits (3.5) and formation outputs (3.1)-(3.2) against known answers."""
 import math
 
+from merlin_formation.model import (formation_outputs, formation_rates, Limits, saturate, State,
+                                    steering_from_yaw_rate, step, wrap, yaw_rate)
+
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
-
-from merlin_formation.model import (Limits, State, formation_outputs, formation_rates, saturate,
-                                    steering_from_yaw_rate, step, wrap, yaw_rate)
 
 L = 0.5
 

@@ -2,17 +2,17 @@
 import dataclasses
 import math
 
-import numpy as np
-import pytest
-
 from merlin_formation import scenario as S
 from merlin_formation.delay import DelayConfig
 from merlin_formation.gains import check_gain
 from merlin_formation.offline import simulate
 
+import numpy as np
+import pytest
+
 
 def _with_constant_delay(scn, T):
-    """The same scenario with a constant delay T on every link (gains unchanged)."""
+    """Return the same scenario with a constant delay T on every link (gains unchanged)."""
     for lk in scn.links:
         lk.delay = DelayConfig(T, T, 10.0, scn.ts) if T > 0 else None
     for f, cfg in scn.followers.items():

@@ -11,8 +11,6 @@ import shlex
 import time
 from pathlib import Path
 
-import pytest
-
 from merlin_formation import scenario as S
 from rosutil import node_process, ros_node, spin_until  # noqa: F401 - fixtures
 

@@ -1,11 +1,15 @@
-"""colcon builds the package and the install tree is what ``ros2 run`` needs;
-a venv install puts nothing but ``merlin`` on PATH."""
+"""
+Packaging: colcon and venv installs.
+
+colcon builds the package and the install tree is what ``ros2 run`` needs;
+a venv install puts nothing but ``merlin`` on PATH.
+"""
 import ast
 import os
+from pathlib import Path
 import shutil
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
 
@@ -14,7 +18,7 @@ sys.path.insert(0, str(ROOT))
 
 
 def _setup_executables():
-    """The ``EXECUTABLES`` dict of ``setup.py`` (read, not run: ``setup()`` must not start)."""
+    """Return the ``EXECUTABLES`` dict of ``setup.py`` (read, not run: ``setup()`` must not start)."""
     tree = ast.parse((ROOT / 'setup.py').read_text())
     for node in tree.body:
         if isinstance(node, ast.Assign) and [t.id for t in node.targets] == ['EXECUTABLES']:
@@ -154,7 +158,7 @@ def _system_path():
 
 @pytest.fixture(scope='module')
 def fresh_venv(tmp_path_factory):
-    """merlin installed with ``pip install --no-deps .`` into a new, empty venv."""
+    """Install merlin with ``pip install --no-deps .`` into a new, empty venv."""
     venv = tmp_path_factory.mktemp('fresh') / 'venv'
     subprocess.run([sys.executable, '-m', 'venv', '--without-pip', str(venv)], check=True,
                    timeout=120)

@@ -1,4 +1,5 @@
-"""Follower ``mode: predictor`` (issue 12, section 2): prediction, twist estimate, gain check, loop.
+"""
+Follower ``mode: predictor`` (issue 12, section 2): prediction, twist estimate, gain check, loop.
 
 Known answers: the exact arc of (2.20) (:func:`merlin_formation.model.step`),
 the undelayed loop (3.3) (rate ``-k``), mode ``p`` at zero delay, and the
@@ -6,15 +7,15 @@ stability bounds (3.15)/(3.23) the other modes are held to.
 """
 import math
 
-import numpy as np
-import pytest
-
 from merlin_formation import closed_loop as C
 from merlin_formation import gains as G
 from merlin_formation import params as P
-from merlin_formation.control import (MODES, Follower, FollowerConfig, Gains, estimate_twist,
-                                      leader_twist, predict_arc)
+from merlin_formation.control import (estimate_twist, Follower, FollowerConfig, Gains,
+                                      leader_twist, MODES, predict_arc)
 from merlin_formation.model import Limits, State, step, yaw_rate
+
+import numpy as np
+import pytest
 
 L = 0.5
 T8 = 0.8

@@ -1,5 +1,9 @@
-"""MERLIN protocol v2 codec: golden frames, round trips, every refusal reason, direction, v1,
-framer, replay window (wrap), receiver bounds, key files."""
+"""
+MERLIN protocol v2 codec.
+
+Golden frames, round trips, every refusal reason, direction, v1, framer,
+replay window (wrap), receiver bounds, key files.
+"""
 import dataclasses
 import math
 import os
@@ -7,15 +11,16 @@ import pathlib
 import re
 import struct
 
-import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from merlin_bridge import protocol as P
-from merlin_bridge.protocol import (AuthKey, CommandFlags, CommandFrame, EstopFrame,
-                                    HeartbeatFrame, LinkMonitor, ProtocolError, Reason,
+from merlin_bridge.protocol import (AuthKey, CommandFlags, CommandFrame, decode, encode,
+                                    EstopFrame, HeartbeatFrame, LinkMonitor, ProtocolError, Reason,
                                     Receiver, ReplayWindow, Sender, StateFlags, StateFrame,
-                                    StreamFramer, decode, encode)
+                                    StreamFramer)
+
+import pytest
 
 DOC = pathlib.Path(__file__).resolve().parents[1] / 'docs' / 'protocol.md'
 KEY = AuthKey(bytes(range(32)))
@@ -62,7 +67,7 @@ V1_HEX = {
 
 
 def crc_bitwise(data, crc=0xFFFF):
-    """Reference CRC-16/CCITT-FALSE, bit by bit, straight from the definition."""
+    """Compute the reference CRC-16/CCITT-FALSE, bit by bit, straight from the definition."""
     for byte in data:
         crc ^= byte << 8
         for _ in range(8):
@@ -144,7 +149,7 @@ def test_state_layout_matches_the_spec_table_field_by_field():
 @pytest.mark.parametrize('name,label', [('COMMAND_AUTH', b'MERLIN v2 station->robot'),
                                         ('HEARTBEAT_ROBOT_AUTH', b'MERLIN v2 robot->station')])
 def test_tag_is_truncated_hmac_sha256_with_the_direction_key(name, label):
-    """tag = HMAC-SHA256(K_dir, header | payload)[:16], K_dir = HMAC-SHA256(key, label)."""
+    """Tag: HMAC-SHA256(K_dir, header | payload)[:16], K_dir = HMAC-SHA256(key, label)."""
     import hashlib
     import hmac
     data = bytes.fromhex(GOLDEN_HEX[name])

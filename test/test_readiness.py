@@ -1,4 +1,5 @@
-"""Readiness analysis (issue 9, dissertation Ch. 4): library and ``merlin readiness``.
+"""
+Readiness analysis (issue 9, dissertation Ch. 4): library and ``merlin readiness``.
 
 Expected values come from closed forms (Example 4.1, (4.12)-(4.13), det M =
 l + eps cos phi, Prop. 4.1 for phi = 0 and its failure band for phi != 0),
@@ -9,16 +10,16 @@ defaults run once (module fixture) for the ordering and the optimum.
 """
 import json
 import math
+from pathlib import Path
 import subprocess
 import sys
-from pathlib import Path
-
-import numpy as np
-import pytest
 
 from merlin_convoy import graph as G
 from merlin_convoy import readiness as R
 from merlin_convoy import readiness_cli as cli
+
+import numpy as np
+import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 #: a cheap problem with a general wheelbase, eps and phi
@@ -234,8 +235,11 @@ def test_descent_lowers_J_monotonically(trial):
 
 
 def test_rotated_ring_has_the_same_cost():
-    """Rotating the whole formation by 2 pi / N_f (relabelling the followers) keeps J
-    when the quadrature grid is rotation invariant (K a multiple of N_f)."""
+    """
+    Rotating the formation by 2 pi / N_f (relabelling the followers) keeps J.
+
+    That holds when the quadrature grid is rotation invariant (K a multiple of N_f).
+    """
     prob = R.Readiness(**dict(SMALL, n_directions=10))
     theta = R.tangential_headings(prob) + np.random.default_rng(4).uniform(-0.3, 0.3, 5)
     rotated = np.roll(theta, 1) + 2 * math.pi / prob.n_followers      # follower i takes i - 1's

@@ -4,12 +4,13 @@ import math
 import subprocess
 import sys
 
-import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from scipy.special import lambertw as scipy_lambertw
 
 from merlin_formation import roots as R
+
+import pytest
+from scipy.special import lambertw as scipy_lambertw
 
 E1 = math.exp(-1.0)
 

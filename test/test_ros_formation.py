@@ -1,4 +1,5 @@
-"""Formation nodes over real DDS: runner cleanup, stale leader, bad parameters.
+"""
+Formation nodes over real DDS: runner cleanup, stale leader, bad parameters.
 
 The exactness of whole scenario runs against the offline simulator is
 test_ros_lockstep.py's.
@@ -12,7 +13,7 @@ import time
 
 import pytest
 
-from rosutil import node_process, ros_node, spin_until  # noqa: F401  (fixtures)
+from rosutil import spin_until
 
 rclpy = pytest.importorskip('rclpy')
 pytestmark = pytest.mark.ros

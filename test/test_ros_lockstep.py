@@ -1,4 +1,5 @@
-"""The lockstep over real DDS equals the offline simulator exactly (docs/lockstep.md).
+"""
+The lockstep over real DDS equals the offline simulator exactly (docs/lockstep.md).
 
 Every test runs ``merlin scenario`` with real node processes and checks, in
 this order:
@@ -18,13 +19,13 @@ logs of the run's nodes.
 """
 import json
 import os
+from pathlib import Path
 import re
 import signal
 import subprocess
 import sys
 import threading
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -264,3 +265,30 @@ def test_a_silent_controller_fails_the_run_naming_it_and_the_step(tmp_path):
     while time.monotonic() < end and any(_alive(p) for p in kids):
         time.sleep(0.1)
     assert not [c for p, c in kids.items() if _alive(p)]     # nothing left running
+
+
+def test_drop_after_lets_a_run_go_on_without_a_silent_robot_and_logs_it(tmp_path):
+    import yaml
+    from merlin_formation import scenario as S
+    doc = yaml.safe_load(S.resolve('v_formation').read_text())
+    doc['/**/sim']['ros__parameters'].update(lockstep_timeout=1.0, lockstep_drop_after=1)
+    mine = tmp_path / 'drop.yaml'
+    mine.write_text(yaml.safe_dump(doc, sort_keys=False))
+
+    def freeze_3s(run):
+        pid = run.pid('follower', '__ns:=/merlin5')
+        os.kill(pid, signal.SIGSTOP)
+        time.sleep(3.0)                    # [s] wall: three lockstep timeouts' worth
+        os.kill(pid, signal.SIGCONT)
+
+    with Run(tmp_path, str(mine), '--duration', '30', '--no-record',
+             actions=[(5.0, freeze_3s)]) as run:
+        code = run.wait(timeout=200)
+    assert run.fired == [0], run.explain('merlin5 was never frozen')
+    assert code == 0, run.explain('the run failed')
+    counts = sim_counts(run.out)
+    assert counts['dropped_robots'] == 1 and counts['lockstep_timeouts'] >= 1, counts
+    sim_log = (run.out / 'logs' / 'sim.log').read_text()
+    assert 'dropping merlin5 from the lockstep after 1 timeouts' in sim_log, sim_log[-2000:]
+    got = json.loads(run.stdout)
+    assert set(got['followers']) == {'merlin2', 'merlin3', 'merlin4', 'merlin5'}

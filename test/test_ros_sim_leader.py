@@ -4,7 +4,7 @@ import time
 
 import pytest
 
-from rosutil import node_process, ros_node, spin_until  # noqa: F401  (fixtures)
+from rosutil import spin_until
 
 rclpy = pytest.importorskip('rclpy')
 pytestmark = pytest.mark.ros

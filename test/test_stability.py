@@ -1,4 +1,5 @@
-"""Characteristic roots, regions, optimal gains and internal dynamics (Sections 3.4-3.6).
+"""
+Characteristic roots, regions, optimal gains and internal dynamics (Sections 3.4-3.6).
 
 Closed forms are checked to 1e-8, region boundaries as pairs just inside /
 just outside, roots against an argument-principle count and against the
@@ -7,15 +8,16 @@ decay rate of the integrated DDE (3.20).
 import math
 import signal
 
-import numpy as np
-import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from scipy import optimize
-from scipy.special import lambertw
 
 from merlin_formation import gains
 from merlin_formation import stability as S
+
+import numpy as np
+import pytest
+from scipy import optimize
+from scipy.special import lambertw
 
 E1 = math.exp(-1.0)
 E2 = math.exp(-2.0)
@@ -53,7 +55,8 @@ def test_p_optimum_double_root_thm_3_4(T):
 
 @pytest.mark.parametrize('T', [0.1, 0.8, 1.0, 3.7])
 def test_pd_optimum_thm_3_5(T):
-    """At ``kT = 4e^-2``, ``d = -e^-2`` the root -2 of (3.22) is triple.
+    """
+    At ``kT = 4e^-2``, ``d = -e^-2`` the root -2 of (3.22) is triple.
 
     The issue text calls it a double root; ``g''(-2) = (kT + 2d + 2d) e^2 = 0``
     too, and ``g'''(-2) = 1``.

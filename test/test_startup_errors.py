@@ -1,4 +1,5 @@
-"""Bad start-up input gives one line and exit code 2; Ctrl-C / SIGTERM shut down quietly.
+"""
+Bad start-up input gives one line and exit code 2; Ctrl-C / SIGTERM shut down quietly.
 
 Issue 11, items 3 and 4: rclpy's parameter exceptions, a missing or broken
 params file and the signal shutdown are all handled in
@@ -12,11 +13,10 @@ import time
 
 import pytest
 
-from rosutil import merlin_cmd
-
 rclpy = pytest.importorskip('rclpy')
 
-from merlin import ros_util  # noqa: E402
+from merlin import ros_util  # noqa: E402,I100
+from rosutil import merlin_cmd  # noqa: E402
 
 NOISE = ('Traceback', 'RCLError', 'Failed to publish log message', 'context is invalid')
 
@@ -146,8 +146,12 @@ def test_signal_logs_counts_and_exits_quietly(sig):
 # -- issue 11, item 21: the README's refusal examples are what the code prints ----------------
 
 def _readme_refusal_examples():
-    """``[(argv, expected line)]``: a ``$ merlin ...`` line followed by its
-    ``[merlin] refused to start: ...`` output line, in README.md's code blocks."""
+    """
+    Return the refusal examples of README.md's code blocks: ``[(argv, expected line)]``.
+
+    Each is a ``$ merlin ...`` line followed by its
+    ``[merlin] refused to start: ...`` output line.
+    """
     from pathlib import Path
     lines = (Path(__file__).resolve().parent.parent / 'README.md').read_text().splitlines()
     out = []

@@ -1,4 +1,5 @@
-"""UDP, serial (pyserial loop://) and pty transports, and their parameter checks.
+"""
+UDP, serial (pyserial loop://) and pty transports, and their parameter checks.
 
 Also: kernel drops are counted (``SO_RXQ_OVFL``), and a serial port whose
 device disappears is reopened when it comes back.
@@ -10,12 +11,11 @@ import socket
 import threading
 import time
 
-import pytest
+from merlin_bridge.protocol import CommandFrame, decode, Sender, StateFrame
+from merlin_bridge.transport import (check_transport_params, open_transport, PtyTransport,
+                                     SerialTransport, SO_RXQ_OVFL, TransportError, UdpTransport)
 
-from merlin_bridge.protocol import CommandFrame, Sender, StateFrame, decode
-from merlin_bridge.transport import (SO_RXQ_OVFL, PtyTransport, SerialTransport,
-                                     TransportError, UdpTransport, check_transport_params,
-                                     open_transport)
+import pytest
 
 WAIT = 10.0     # [s] upper bound for a delivery on a loaded machine; never a fixed sleep
 
@@ -307,7 +307,8 @@ def test_udp_port_stays_exclusive(closing):
 # -- serial reconnect ----------------------------------------------------------------------
 
 def test_serial_port_reopens_when_its_pty_disappears_and_comes_back(closing, tmp_path):
-    """The device path is a symlink (as /dev/serial/by-id/...) to a pty that goes away.
+    """
+    The device path is a symlink (as /dev/serial/by-id/...) to a pty that goes away.
 
     While it is gone the transport counts failed reopen attempts; when a new
     pty appears at the same path, it reconnects and frames flow again, both

@@ -1,4 +1,5 @@
-"""``merlin tune`` as users call it (issue 3): the three call forms, ``--json``, bad input, ``--plot``.
+"""
+``merlin tune`` as users call it (issue 3): the three call forms, ``--json``, bad input, ``--plot``.
 
 Most tests call :func:`merlin_formation.tune.main` in-process with a full
 argv (what ``ros2 run`` and the ``merlin`` dispatcher pass); the subprocess
@@ -9,17 +10,17 @@ closed forms (Thm 3.4, 3.5, Lemma 3.2, Eqs. 3.15, 3.23, 3.41) and from
 import json
 import math
 import os
+from pathlib import Path
 import struct
 import subprocess
 import sys
 import zlib
-from pathlib import Path
+
+from merlin_formation import tune
 
 import numpy as np
 import pytest
 from scipy.special import lambertw
-
-from merlin_formation import tune
 
 ROOT = Path(__file__).resolve().parents[1]
 E1 = math.exp(-1.0)
@@ -39,7 +40,7 @@ def _no_nan(name):
 
 
 def one_json(out):
-    """stdout must be exactly one JSON object (strict: no NaN/Infinity)."""
+    """Parse stdout, which must be exactly one JSON object (strict: no NaN/Infinity)."""
     lines = out.strip().splitlines()
     assert len(lines) == 1, out
     obj = json.loads(lines[0], parse_constant=_no_nan)
@@ -143,7 +144,7 @@ def test_recommend_closed_forms(capsys, T):
 
 @pytest.mark.parametrize('k,T', [(0.2, 0.8), (1.2, 0.8), (1.9, 0.8), (0.9, 2.5)])
 def test_check_p_gains_are_lambert_w(capsys, k, T):
-    """d = 0: the roots are ``W_n(-kT)/T`` (3.14); the rightmost is ``W_0``."""
+    """With d = 0 the roots are ``W_n(-kT)/T`` (3.14); the rightmost is ``W_0``."""
     rep = run_json(capsys, '--delay', T, '--k', k)
     kT = k * T
     branches = sorted({up(lambertw(-kT, n)) / T for n in range(-4, 5)},
@@ -186,7 +187,7 @@ def test_check_pd_gains_of_the_issue(capsys):
 
 @pytest.mark.parametrize('d', [-0.3, -0.5, -0.7, -0.9])
 def test_check_lemma_3_2_points(capsys, d):
-    """d < -e^-2: the optimum is ``k = 2 d ln|d| / T`` with the rightmost real part ``ln|d| / T``."""
+    """With d < -e^-2 the optimum is ``k = 2 d ln|d| / T``, rightmost real part ``ln|d| / T``."""
     T = 1.3
     L = math.log(abs(d))
     rep = run_json(capsys, '--delay', T, '--k', repr(2 * d * L / T), '--d', d)
@@ -422,7 +423,8 @@ def test_ros_args_block_ends_at_double_dash(capsys):
 # --------------------------------------------------------------------------
 
 def check_png(path):
-    """A complete PNG: signature, IHDR first, CRC-valid chunks, IDAT of the right size, IEND last.
+    """
+    Check a complete PNG: signature, IHDR first, CRC-valid chunks, IDAT size, IEND last.
 
     Returns the decoded image (``matplotlib.pyplot.imread``).
     """

@@ -6,7 +6,7 @@ set -uo pipefail
 cd "$(dirname "$0")/.."
 n=${1:?usage: bash tools/stress.sh N [pytest args...]}
 shift
-bash tools/setup.sh >/dev/null || exit 1
+bash tools/setup.sh >/dev/null 2>&1 || { echo "stress: tools/setup.sh failed"; exit 1; }
 export HOME=${HOME:-/tmp}
 export PATH="$PWD/.venv/bin:$PATH"
 logs=$(mktemp -d -t merlin-stress-XXXX)
