@@ -85,7 +85,7 @@ def bench_codec(n):
 
 
 def bench_refusals(n):
-    """Time the station's receive path (peer, codec, direction, robot, stamp, window) per refusal."""
+    """Time the station's receive path (peer, codec, direction, robot, stamp, window): refusals."""
     key = AuthKey(bytes(range(32)))
     now = [1_700_000_000.0]
     peer = ('127.0.0.1', 5601)

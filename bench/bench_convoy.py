@@ -1,4 +1,5 @@
-"""Convoy PMPC speed (issue 8, targets in README "Benchmarks"), all in one run.
+"""
+Convoy PMPC speed (issue 8, targets in README "Benchmarks"), all in one run.
 
 * per-agent decentralized step (:func:`merlin_convoy.decentralized.agent_step`,
   one agent, two neighbours, t_f = 2 s, dt = 0.01 s): median <= 0.5 ms;
@@ -31,11 +32,13 @@ from scipy.optimize import minimize
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))  # the work tree
 
-from merlin_convoy import centralized as cen  # noqa: E402
-from merlin_convoy import decentralized as dz
-from merlin_convoy import offline as off
-from merlin_convoy.decentralized import AgentParams, Neighbour, Pose, Target
-from merlin_convoy.model import Schedule, arc, on_circle
+# The work tree must be on sys.path first, so these imports follow code (E402) and, being
+# third-party to flake8-import-order, sort before the numpy/scipy imports above (I100).
+from merlin_convoy import centralized as cen  # noqa: E402, I100
+from merlin_convoy import decentralized as dz  # noqa: E402
+from merlin_convoy import offline as off  # noqa: E402
+from merlin_convoy.decentralized import AgentParams, Neighbour, Pose, Target  # noqa: E402
+from merlin_convoy.model import arc, on_circle, Schedule  # noqa: E402
 
 STEP_TARGET_MS = 0.5
 IPOPT_RATIO_TARGET = 50.0
@@ -122,7 +125,7 @@ class IpoptAgent:
     def __init__(self, P, gamma0):
         import casadi as ca
         self.ca, self.P = ca, P
-        K, per, l = P.K, P.K // M_INTERVALS, P.wheelbase
+        K, per, ell = P.K, P.K // M_INTERVALS, P.wheelbase
         r1, r2, r3, r4, r5 = P.weights
         opti = ca.Opti()
         U = opti.variable(2, M_INTERVALS)
@@ -137,7 +140,7 @@ class IpoptAgent:
             v, b = U[0, k // per], U[1, k // per]
             xk = X[:, k]
             opti.subject_to(X[:, k + 1] == xk + P.dt * ca.vertcat(v * ca.cos(xk[2]), v * ca.sin(xk[2]),
-                                                                  v * ca.tan(b) / l))
+                                                                  v * ca.tan(b) / ell))
             p = X[:, k + 1]
             dx, dy = p[0] - cpar[0, k], p[1] - cpar[1, k]
             d2 = dx * dx + dy * dy

@@ -1,4 +1,5 @@
-"""Follower compute per control step (target: <= 50 us median).
+"""
+Follower compute per control step (target: <= 50 us median).
 
 Replays the inputs of the v_formation scenario (PD law, 0.4-0.8 s delays)
 twice and prints one labelled row each:
@@ -18,14 +19,13 @@ twice and prints one labelled row each:
 import statistics
 import time
 
-from nav_msgs.msg import Odometry
-
 from merlin.ros_util import state_to_odom
 from merlin_formation import scenario as S
 from merlin_formation.control import Follower
 from merlin_formation.delay import DelayLine
 from merlin_formation.model import State
 from merlin_formation.offline import simulate
+from nav_msgs.msg import Odometry
 
 
 def row(label, per_step):

@@ -88,7 +88,7 @@ def row(link, name, mode, k, d, seeds, twist=True):
             teleop[key].append(peak(r))
     mean = {k_: tuple(np.mean(np.array(v), axis=0)) for k_, v in teleop.items()}
     cj = C.simulate_link(link, cfg, DelayConfig(0.4, T, 2.0, link.ts, 0.1, 7), 80.0,
-                           twist=twist)
+                         twist=twist)
     sat += cj.saturated_steps
     return [name, f'{k:.4g}, {d:.4g}', '-' if decay is None else f'{decay:.3g}',
             cell(steady, '{:.2g}'), cell(sts_peak), cell(mean['const']), cell(mean['jitter']),

@@ -100,7 +100,7 @@ def deviation(got, want):
         if g['samples'] != w['samples']:
             return math.inf
         worst = max([worst] + [abs(g[k] - w[k]) for k in ('rho_mean', 'rho_std', 'alpha_mean',
-                                                            'alpha_std')])
+                                                          'alpha_std')])
     return worst
 
 

@@ -69,7 +69,8 @@ def main(argv=None):
           f'{args.repeat} calls per point for rightmost_root, {max(args.repeat // 5, 5)} for '
           'verify_rightmost')
     print(f'{"function":<17} {"point (k, d, T)":<34} {"median ms":>10} {"p99 ms":>8}  target')
-    for fn_name, repeat in (('rightmost_root', args.repeat), ('verify_rightmost', max(args.repeat // 5, 5))):
+    for fn_name, repeat in (('rightmost_root', args.repeat),
+                            ('verify_rightmost', max(args.repeat // 5, 5))):
         fn = getattr(S, fn_name)
         for label, k, d, T in POINTS:
             med, p99 = median_ms(lambda: fn(k, d, T), repeat)

@@ -1,4 +1,5 @@
-"""Start the nodes of one real MERLIN robot on a ROS install: bridge, delay buffer, follower.
+"""
+Start the nodes of one real MERLIN robot on a ROS install: bridge, delay buffer, follower.
 
     ros2 launch merlin robot.launch.py ns:=merlin2 leader:=merlin1
     ros2 launch merlin robot.launch.py ns:=merlin3 leader:=merlin1 delay:=false \\
@@ -17,7 +18,6 @@ from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, OpaqueFunction
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
-
 from merlin_formation import scenario as S
 
 

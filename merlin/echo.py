@@ -98,7 +98,7 @@ def select(plain, path):
         plain = plain[m.group(1)]
         for index in re.findall(r'\[(\d+)\]', m.group(2)):
             if not isinstance(plain, list) or int(index) >= len(plain):
-                raise KeyError(f"index [{index}] out of range in --field {path}")
+                raise KeyError(f'index [{index}] out of range in --field {path}')
             plain = plain[int(index)]
     return plain
 

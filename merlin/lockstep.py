@@ -127,7 +127,8 @@ class AckedInput:
         if c is None:
             newest = 'none' if self.newest_ack is None else f'{self.newest_ack * 1e-9:.3f} s'
             return f'ack of t = {t_ns * 1e-9:.3f} s from {who} (newest ack: {newest})'
-        return f'{c - self.received} of {c} messages announced by {who} for t = {t_ns * 1e-9:.3f} s'
+        return (f'{c - self.received} of {c} messages announced by {who} '
+                f'for t = {t_ns * 1e-9:.3f} s')
 
 
 class DirectInput:
@@ -282,7 +283,7 @@ class ObserverProgress:
     """
 
     def __init__(self, streams, ts, every=5, dead_after=12):
-        self.newest = {s: None for s in streams}
+        self.newest = dict.fromkeys(streams)
         self.every_ns = step_ns(every, ts)
         self.dead_ns = step_ns(dead_after, ts)
         self.reported = None
@@ -315,7 +316,7 @@ class ObserverWindow:
     """The sim's side: step ``k`` goes out only when every observer reached ``k - window``."""
 
     def __init__(self, observers, window_ns):
-        self.progress = {o: None for o in observers}
+        self.progress = dict.fromkeys(observers)
         self.window_ns = window_ns
 
     def on_progress(self, observer, t_ns):

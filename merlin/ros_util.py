@@ -156,7 +156,7 @@ def _yaml_problem(path):
         where = f' at line {mark.line + 1}' if mark is not None else ''
         return f'is not valid YAML{where}: {getattr(exc, "problem", None) or exc}'
     if not isinstance(data, dict):
-        return ("is not a ROS params file: its top level must map node names to "
+        return ('is not a ROS params file: its top level must map node names to '
                 "'ros__parameters'")
     return None
 

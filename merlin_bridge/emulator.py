@@ -18,7 +18,8 @@ as a STATE frame.
 """
 from typing import NamedTuple
 
-from merlin_bridge.protocol import CommandFrame, EstopFrame, HeartbeatFrame, LinkMonitor, StateFlags
+from merlin_bridge.protocol import (CommandFrame, EstopFrame, HeartbeatFrame, LinkMonitor,
+                                    StateFlags)
 from merlin_formation.model import saturate, State, step, yaw_rate
 
 

@@ -75,7 +75,7 @@ def check_robots(scn, robots):
         robots = [S.order(scn)[0]]
     for r in robots:
         if r not in scn.robots:
-            raise HilError(f"--robot {r}: not a robot of {scn.path.name} "
+            raise HilError(f'--robot {r}: not a robot of {scn.path.name} '
                            f"(robots: {', '.join(scn.robots)})")
     if len(set(robots)) != len(robots):
         raise HilError(f'--robot given twice: {robots}')
@@ -219,7 +219,7 @@ def parse_args(argv):
 
 
 def _watch_node():
-    """Make a node that follows ``/clock`` and keeps the newest status of each ``/diagnostics`` name."""
+    """Make a node that follows ``/clock`` and keeps each ``/diagnostics`` name's newest status."""
     from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.node import Node
     from rosgraph_msgs.msg import Clock
@@ -303,8 +303,8 @@ def run_hil(scn, robots, a, out):
         spin_until(chain_up, 'the bridges and their controllers on DDS')
         procs.start(sim, params_file)
         log(a.quiet, f'[hil] {scn.name}: {", ".join(robots)} through bridge and emulator '
-                      f'over {a.transport} ({", ".join(endpoints.values())}); '
-                      f'{len(procs.procs)} processes, logs in {out / "logs"}')
+                     f'over {a.transport} ({", ".join(endpoints.values())}); '
+                     f'{len(procs.procs)} processes, logs in {out / "logs"}')
         last = 0.0
         spin_until(lambda: watch.t > 0.0, 'the clock')
         while watch.t < scn.duration - 1e-6:
@@ -366,7 +366,7 @@ def main(args=None):
         return 2
     if any(scn.noise):
         log(a.quiet, '[hil] note: the emulator adds no measurement noise; the sim and the '
-                      'offline simulator do')
+                     'offline simulator do')
     out = open_out(a.out, f'hil-{scn.name}')
     result, code = guarded('merlin hil', run_hil, scn, robots, a, out)
     if code is not None:

@@ -526,7 +526,8 @@ def decode(data, key=None, from_robot=None):
     if n < MIN_FRAME:
         raise ProtocolError(Reason.TOO_SHORT, f'{n} bytes, a frame has at least {MIN_FRAME}')
     if data[0] != _SYNC0 or data[1] != _SYNC1:
-        raise ProtocolError(Reason.BAD_SYNC, f'sync {bytes(data[:2]).hex()}, expected {SYNC.hex()}')
+        raise ProtocolError(Reason.BAD_SYNC,
+                            f'sync {bytes(data[:2]).hex()}, expected {SYNC.hex()}')
     version = data[2]
     layout = _LAYOUT.get(data[3] | (data[4] & _AUTH) << 8) \
         if version == VERSION or version == VERSION_1 else None

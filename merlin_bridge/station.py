@@ -77,8 +77,8 @@ class Station:
         if not abs(age) <= self.max_cmd_age:
             self.counts['cmd_stale'] += 1
             self.notice = (f'cmd_vel refused: stamp {stamp:.6f} s is {age:+.6f} s from '
-                                 f'the clock ({now:.6f} s), beyond max_cmd_age = '
-                                 f'{self.max_cmd_age} s')
+                           f'the clock ({now:.6f} s), beyond max_cmd_age = '
+                           f'{self.max_cmd_age} s')
             return None
         self.last_cmd = now
         self.watchdog_active = False
@@ -89,7 +89,7 @@ class Station:
         if not (math.isfinite(v) and math.isfinite(omega)):
             self.counts['cmd_non_finite'] += 1
             self.notice = (f'cmd_vel linear.x = {v!r}, angular.z = {omega!r} is not '
-                                 f'finite: sending a stop')
+                           f'finite: sending a stop')
             return Command(0.0, self.beta_last, 0)
         beta = steering_from_yaw_rate(v, omega, self.limits.wheelbase, self.beta_last,
                                       self.v_eps)

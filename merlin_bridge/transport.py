@@ -500,7 +500,7 @@ def check_transport_params(p, kinds=TRANSPORTS, peer_port_min=0):
                 return (f'learn_peer = true needs peer_port = 0 (any port of peer_address), '
                         f'got peer_port = {p["peer_port"]}')
             if not p['learn_peer'] and p['peer_port'] == 0:
-                return ('peer_port = 0 outside [1, 65535]: set the station\'s port, or '
+                return ("peer_port = 0 outside [1, 65535]: set the station's port, or "
                         'learn_peer: true to answer any port of peer_address')
         for name in ('bind_address', 'peer_address'):
             if not p[name].strip():

@@ -1,4 +1,5 @@
-"""Circular convoy protection of a moving target (dissertation Ch. 5), and Ch. 4 readiness.
+"""
+Circular convoy protection of a moving target (dissertation Ch. 5), and Ch. 4 readiness.
 
 Pure library (numpy/scipy, no rclpy):
 

@@ -1,4 +1,5 @@
-"""Centralized parameterized MPC, "locker room" (Alg. 2, Sec. 5.4.3).
+"""
+Centralized parameterized MPC, "locker room" (Alg. 2, Sec. 5.4.3).
 
 The closed-loop law (5.16)-(5.18) has the parameters
 ``gamma = [k_d, k_p, K, u0]`` (5.22):
@@ -18,13 +19,12 @@ not depend on ``gamma``, so their costates vanish and are not carried.
 
 :func:`plan` is Alg. 2: steepest descent (5.36) with an Armijo step.
 """
-import math
 from dataclasses import dataclass
+import math
 from typing import NamedTuple
 
-import numpy as np
-
 from merlin_convoy.model import Schedule
+import numpy as np
 
 TWO_PI = 2.0 * math.pi
 BALANCE_COSTS = ('cos', 'gap')
@@ -37,7 +37,8 @@ GAMMA0_MOVING = (0.6, 0.2, 3.0, 10.0)
 
 @dataclass(frozen=True)
 class CentralParams:
-    """Parameters of Alg. 2 (the text gives only Delta t = 0.001 s for 5.5.1).
+    """
+    Parameters of Alg. 2 (the text gives only Delta t = 0.001 s for 5.5.1).
 
     Parameters
     ----------
@@ -54,6 +55,7 @@ class CentralParams:
     balance_cost : str
         ``'cos'``: (5.33a) ``rho5/2 sum cos(theta_{i+1} - theta_i)``;
         ``'gap'`` (default): ``rho5/2 sum (g_i - 2 pi / N)^2`` on the polar gaps.
+
     """
 
     t_f: float = 2.0
@@ -71,7 +73,8 @@ class CentralParams:
             raise ValueError(f't_f must be >= dt = {self.dt} s, got {self.t_f}')
         w = tuple(float(x) for x in self.weights)
         if len(w) != 5 or not all(math.isfinite(x) and x >= 0 for x in w):
-            raise ValueError(f'weights must be 5 finite values >= 0 [rho1..rho5], got {self.weights!r}')
+            raise ValueError('weights must be 5 finite values >= 0 [rho1..rho5], '
+                             f'got {self.weights!r}')
         object.__setattr__(self, 'weights', w)
         if self.balance_cost not in BALANCE_COSTS:
             raise ValueError(f'balance_cost must be one of {"|".join(BALANCE_COSTS)}, '
@@ -80,7 +83,7 @@ class CentralParams:
 
 
 def check_gamma(gamma):
-    """``gamma = [k_d, k_p, K, u0]`` as a float array; refuses a wrong length or non-finite values."""
+    """``gamma = [k_d, k_p, K, u0]`` as a float array; refuses a bad length or non-finite values."""
     g = np.asarray(gamma, dtype=float)
     if g.shape != (4,) or not np.all(np.isfinite(g)):
         raise ValueError(f'gamma must be 4 finite values [k_d, k_p, K, u0], got {gamma!r}')
@@ -102,8 +105,9 @@ class _Loop(NamedTuple):
     a: np.ndarray      # heading differences theta_{i+1} - theta_i
 
 
-def law(x, y, th, gamma, c, r, f_c, f_r, l):
-    """Centralized control law (5.16)-(5.18) and the closed loop (5.15).
+def law(x, y, th, gamma, c, r, f_c, f_r, ell):
+    """
+    Evaluate the centralized control of (5.16)-(5.18) and the closed loop (5.15).
 
     ``x, y, th`` have the agents on the last axis (shape ``(N,)`` or
     ``(K, N)``); ``c`` and ``f_c`` are ``(cx, cy)`` pairs and ``r, f_r``
@@ -123,20 +127,20 @@ def law(x, y, th, gamma, c, r, f_c, f_r, l):
     ch, sh = np.cos(th), np.sin(th)
     e = d - r
     e_dot = n[0] * (v * ch - f_c[0]) + n[1] * (v * sh - f_c[1]) - f_r   # Eq. (5.18) [m/s]
-    s = l / r + k_p * e + k_d * e_dot                         # tan(beta), Eq. (5.16b)
+    s = ell / r + k_p * e + k_d * e_dot                       # tan(beta), Eq. (5.16b)
     beta = np.arctan(s)                                       # Eq. (5.16b) [rad]
-    return _Loop(v * ch, v * sh, v * s / l, v, beta, omega, e, e_dot, s, n, d, a)
+    return _Loop(v * ch, v * sh, v * s / ell, v, beta, omega, e, e_dot, s, n, d, a)
 
 
 def _costs(X, Y, TH, lp, c, r, P):
-    """Running costs (5.29a)-(5.31a) per grid row ``k < K`` and the terminal cost at row K."""
+    """Compute the running costs (5.29a)-(5.31a) per grid row ``k < K`` and the terminal cost."""
     r1, r2, r3, r4, r5 = P.weights
     x, y, th = X[:-1], Y[:-1], TH[:-1]
     L1 = 0.5 * r1 * (lp.omega * lp.omega).sum(axis=-1)        # Eq. (5.29a)
     thd = 0.5 * math.pi + np.arctan2(lp.n[1], lp.n[0])
     L2 = -0.5 * r2 * np.cos(th - thd).sum(axis=-1)            # Eq. (5.30a)
     ex = np.exp(-((np.roll(x, -1, axis=-1) - x) ** 2 + (np.roll(y, -1, axis=-1) - y) ** 2))
-    L3 = r3 * ex.sum(axis=-1)                                 # Eq. (5.31a), each edge counted twice
+    L3 = r3 * ex.sum(axis=-1)                                 # Eq. (5.31a), every edge twice
     xK, yK, thK = X[-1], Y[-1], TH[-1]
     cK = (c[0][-1, 0], c[1][-1, 0])
     e = np.hypot(xK - cK[0], yK - cK[1]) - r[-1, 0]
@@ -163,7 +167,11 @@ class Plan(NamedTuple):
 
 
 def _schedule_grid(schedule, t0, P):
-    """Grid times and the schedule on it: ``(t, (cx, cy), r, (fcx, fcy), fr)``, columns ``(K+1, 1)``."""
+    """
+    Grid times and the schedule on it: ``(t, (cx, cy), r, (fcx, fcy), fr)``.
+
+    Each is a column ``(K+1, 1)``.
+    """
     t = t0 + P.dt * np.arange(P.K + 1)
     c = np.array([schedule.c(tk) for tk in t])
     fc = np.array([schedule.f_c(tk) for tk in t])
@@ -173,7 +181,8 @@ def _schedule_grid(schedule, t0, P):
 
 
 def rollout(q0, gamma, schedule, P, t0=0.0, grid=None, detail=False):
-    """Simulate (5.15) under (5.16)-(5.18) with Euler steps and evaluate (5.34).
+    """
+    Simulate (5.15) under (5.16)-(5.18) with Euler steps and evaluate (5.34).
 
     ``q0 = (x, y, theta)``, three ``(N,)`` arrays, agents CCW ordered.
     With ``detail`` the law's intermediates on the grid are returned too.
@@ -189,16 +198,16 @@ def rollout(q0, gamma, schedule, P, t0=0.0, grid=None, detail=False):
     Y = np.empty((K + 1, N))
     TH = np.empty((K + 1, N))
     X[0], Y[0], TH[0] = x0, y0, th0
-    l, dt = P.wheelbase, P.dt
+    ell, dt = P.wheelbase, P.dt
     with np.errstate(all='ignore'):     # a diverging candidate gives J = inf or nan
         for k in range(K):
             lp = law(X[k], Y[k], TH[k], g, (c[0][k, 0], c[1][k, 0]), r[k, 0],
-                     (fc[0][k, 0], fc[1][k, 0]), fr[k, 0], l)
+                     (fc[0][k, 0], fc[1][k, 0]), fr[k, 0], ell)
             X[k + 1] = X[k] + dt * lp.fx                      # Euler on Eq. (5.15)
             Y[k + 1] = Y[k] + dt * lp.fy
             TH[k + 1] = TH[k] + dt * lp.fth
         cols = ((c[0][:-1], c[1][:-1]), r[:-1], (fc[0][:-1], fc[1][:-1]), fr[:-1])
-        lp = law(X[:-1], Y[:-1], TH[:-1], g, cols[0], cols[1], cols[2], cols[3], l)
+        lp = law(X[:-1], Y[:-1], TH[:-1], g, cols[0], cols[1], cols[2], cols[3], ell)
         L, Psi = _costs(X, Y, TH, lp, c, r, P)
         J = float(dt * L.sum() + Psi)
     plan_ = Plan(t, X, Y, TH, lp.v, lp.beta, J)
@@ -207,7 +216,7 @@ def rollout(q0, gamma, schedule, P, t0=0.0, grid=None, detail=False):
 
 def _backward(K, dt, k_d, k_p, lx, ly, lth, ch, sh, sl, vl, kdnh, om, dk, n0, n1, tx, ty,
               Ksp, Ksa, kdv_nhp, v, lp, dom_dK, Lx, Ly, Lth, acc):
-    """Backward sweep of the discrete costates (5.27)-(5.28); fills ``acc`` with lambda^T df/dgamma."""
+    """Sweep the discrete costates (5.27)-(5.28) back; fill ``acc`` with lambda^T df/dgamma."""
     for k in range(K - 1, -1, -1):
         # lambda^T df/dz at row k, Eq. (5.28)
         A = lx * ch[k] + ly * sh[k] + lth * sl[k]             # coefficient of dv/dz
@@ -232,10 +241,12 @@ def _backward(K, dt, k_d, k_p, lx, ly, lth, ch, sh, sl, vl, kdnh, om, dk, n0, n1
 
 
 def gradient(q0, gamma, schedule, P, t0=0.0):
-    """``J`` and ``dJ/dgamma`` (5.26) from the costates of Thm 5.2, backward on the Euler grid.
+    """
+    ``J`` and ``dJ/dgamma`` (5.26) from the costates of Thm 5.2, backward on the Euler grid.
 
     (5.28) ``lambda_k = lambda_{k+1} + dt [(df/dq)^T lambda_{k+1} + (dL/dq)^T]``,
-    ``lambda_K = (dPsi/dq)^T``; (5.27) ``xi_k = xi_{k+1} + dt [(dL/dgamma)^T + (df/dgamma)^T lambda_{k+1}]``,
+    ``lambda_K = (dPsi/dq)^T``;
+    (5.27) ``xi_k = xi_{k+1} + dt [(dL/dgamma)^T + (df/dgamma)^T lambda_{k+1}]``,
     ``xi_K = 0`` (Psi does not depend on gamma); ``dJ/dgamma = xi_0^T``.
     """
     g = check_gamma(gamma)
@@ -244,7 +255,7 @@ def gradient(q0, gamma, schedule, P, t0=0.0):
     plan_, lp, cols = rollout(q0, g, schedule, P, grid=grid, detail=True)
     k_d, k_p, Kc, u0 = g
     r1, r2, r3, r4, r5 = P.weights
-    l, dt, K = P.wheelbase, P.dt, P.K
+    ell, dt, K = P.wheelbase, P.dt, P.K
     X, Y, TH = plan_.x, plan_.y, plan_.theta
     N = X.shape[1]
     # terminal costate lambda_K = dPsi/dq
@@ -292,8 +303,8 @@ def gradient(q0, gamma, schedule, P, t0=0.0):
     Ly = Ly - 2.0 * r3 * (ea * ay + eb * by)
     # dL/dgamma summed over the grid (only L1 depends on gamma, through omega)
     xi = dt * np.array([0.0, 0.0, r1 * float((om * dom_dK).sum()), r1 * float(om.sum())])
-    sl = s / l
-    vl = v / l
+    sl = s / ell
+    vl = v / ell
     kdnh = k_d * nh
     kdv_nhp = k_d * v * nhp
     Ksp, Ksa = Kc * sp, Kc * sa
@@ -305,13 +316,14 @@ def gradient(q0, gamma, schedule, P, t0=0.0):
     with np.errstate(over='ignore'):
         finite = math.isfinite(float(np.linalg.norm(xi))) and math.isfinite(plan_.J)
     if not finite:
-        raise ValueError(f'dJ/dgamma is not finite at gamma = {list(g)}: the Euler step dt = {dt} s '
+        raise ValueError(f'dJ/dgamma is not finite at gamma = {list(g)}: '
+                         f'the Euler step dt = {dt} s '
                          'is too large for this stiff closed loop; use a smaller dt')
     return plan_.J, xi
 
 
 class PlanResult(NamedTuple):
-    """Output of :func:`plan`: ``gamma*``, and per iteration gamma, the cost, gradient norm, step."""
+    """Output of :func:`plan`: ``gamma*``, and per iteration gamma, cost, gradient norm, step."""
 
     gamma: np.ndarray
     J: list
@@ -323,7 +335,8 @@ class PlanResult(NamedTuple):
 
 def plan(q0, gamma0, schedule, P=None, t0=0.0, max_iter=30, s0=1.0, shrink=0.5,
          sigma=1e-4, s_min=1e-10, grad_tol=1e-3, rel_tol=1e-4, progress=None):
-    """Alg. 2: steepest descent (5.36) ``gamma <- gamma - s dJ/dgamma`` with an Armijo step.
+    """
+    Alg. 2: steepest descent (5.36) ``gamma <- gamma - s dJ/dgamma`` with an Armijo step.
 
     Backtracking: the trial steps are ``s = s_start shrink^m``, ``m = 0, 1, ...``;
     the first one meeting the Armijo condition
@@ -331,8 +344,8 @@ def plan(q0, gamma0, schedule, P=None, t0=0.0, max_iter=30, s0=1.0, shrink=0.5,
     continues while it lowers ``J`` further; then one quadratic-interpolation
     trial through ``J(0)``, ``J'(0) = -||g||^2`` and the best ``J(s)`` is
     taken if it is lower still (the text's constants are not given; without
-    this refinement steepest descent crawls along the stiff ``u0`` direction).  ``s_start`` is ``s0`` at the first iteration
-    and then four times the last accepted step (at most ``s0``).
+    this refinement steepest descent crawls along the stiff ``u0`` direction).
+    ``s_start`` is ``s0`` at the first iteration and then four times the last accepted step (at most ``s0``).
 
     Stops (``converged = True``) when the step falls below ``s_min``,
     ``||g|| < grad_tol`` or the relative decrease of ``J`` is below
@@ -395,5 +408,5 @@ def plan(q0, gamma0, schedule, P=None, t0=0.0, max_iter=30, s0=1.0, shrink=0.5,
 
 
 def default_schedule():
-    """A static target at the origin on a 2.5 m circle."""
+    """Return a static target at the origin on a 2.5 m circle."""
     return Schedule()

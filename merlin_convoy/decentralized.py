@@ -1,4 +1,5 @@
-"""Decentralized consensus PMPC (Alg. 3, Sec. 5.4.3): one agent's step, batched over agents.
+"""
+Decentralized consensus PMPC (Alg. 3, Sec. 5.4.3): one agent's step, batched over agents.
 
 Each agent ``i`` holds the set-points ``gamma_i = [v_i, beta_i]`` of (5.19)
 and, once per control step:
@@ -35,13 +36,12 @@ Variants (see docs/convoy.md):
     horizon.  ``'constant_velocity'`` (default): extrapolated with the
     measured ``f_c`` and ``f_r`` (removes the lag on radius ramps).
 """
-import math
 from dataclasses import dataclass
+import math
 from typing import NamedTuple
 
-import numpy as np
-
 from merlin_convoy.model import phi1, phi12
+import numpy as np
 
 TWO_PI = 2.0 * math.pi
 
@@ -55,7 +55,8 @@ METROPOLIS_ALPHA = 1.0 / 3.0
 
 @dataclass(frozen=True)
 class AgentParams:
-    """Parameters of the decentralized PMPC (defaults from 5.5.2 and 5.6).
+    """
+    Parameters of the decentralized PMPC (defaults from 5.5.2 and 5.6).
 
     Parameters
     ----------
@@ -80,6 +81,7 @@ class AgentParams:
         ``scaled``, 0 for ``none``.  Must lie in ``[0, 1/2]``.
     r_min : float
         Floor of the predicted radius [m], ``> 0``.
+
     """
 
     t_f: float = 2.0
@@ -145,7 +147,8 @@ class Pose(NamedTuple):
 
 
 class Neighbour(NamedTuple):
-    """A ring neighbour's last message: pose [m, m, rad], ``gamma_j = (v, beta)`` and age [s].
+    """
+    A ring neighbour's last message: pose [m, m, rad], ``gamma_j = (v, beta)`` and age [s].
 
     ``age`` is the time since the pose was measured (``dt`` under lockstep,
     where step ``k`` uses the neighbours' data of step ``k - 1``).  ``valid``
@@ -187,16 +190,17 @@ def _col(a):
     return np.asarray(a, dtype=float)[..., None]
 
 
-def neighbour_arc(nb, s, l):
+def neighbour_arc(nb, s, ell):
     """Neighbour positions (complex) and headings at own horizon times ``s``, from (5.19)."""
     t = s + _col(nb.age)
-    w = _col(nb.v) * np.tan(_col(nb.beta)) / l                         # [rad/s]
+    w = _col(nb.v) * np.tan(_col(nb.beta)) / ell                       # [rad/s]
     z = _col(nb.x) + 1j * _col(nb.y) + _col(nb.v) * np.exp(1j * _col(nb.theta)) * (t * phi1(w * t))
     return z, _col(nb.theta) + w * t
 
 
 def cost_and_gradient(own, gamma, ahead, behind, target, params):
-    """Cost ``J_i`` of (5.35) and its exact gradient w.r.t. ``gamma_i = [v_i, beta_i]``.
+    """
+    Cost ``J_i`` of (5.35) and its exact gradient w.r.t. ``gamma_i = [v_i, beta_i]``.
 
     ``J_i = sum_k dt (L_i1 + L_i2 + L_i3)(s_k) + Psi_i1 + Psi_i2`` on the
     horizon grid, with
@@ -211,13 +215,13 @@ def cost_and_gradient(own, gamma, ahead, behind, target, params):
     """
     P = params
     r1, r2, r3, r4, r5 = P.weights
-    l, dt = P.wheelbase, P.dt
+    ell, dt = P.wheelbase, P.dt
     s = P.horizon                                                   # [s], (K,)
     v, beta = _col(gamma[0]), _col(gamma[1])
     th0 = _col(own.theta)
     tb = np.tan(beta)
-    w = v * tb / l                                                  # Eq. (2.20) [rad/s]
-    w_v, w_b = tb / l, v * (1.0 + tb * tb) / l                      # dw/dv, dw/dbeta
+    w = v * tb / ell                                                # Eq. (2.20) [rad/s]
+    w_v, w_b = tb / ell, v * (1.0 + tb * tb) / ell                  # dw/dv, dw/dbeta
     rot = np.exp(1j * th0)
     ws = w * s
     p1, p2 = phi12(ws)
@@ -256,7 +260,7 @@ def cost_and_gradient(own, gamma, ahead, behind, target, params):
     L3 = 0.0
     nbs = []
     for nb in (ahead, behind):
-        zj, thj = neighbour_arc(nb, s, l)
+        zj, thj = neighbour_arc(nb, s, ell)
         m = _col(np.asarray(nb.valid, dtype=float))
         dz = z - zj
         ex = m * np.exp(-(dz * dz.conjugate()).real)
@@ -296,7 +300,8 @@ def cost_and_gradient(own, gamma, ahead, behind, target, params):
 
 
 def trajectory_cost(z, th, v, ahead, behind, target, params):
-    """``J_i`` of (5.35) for any predicted own trajectory on the horizon grid (no gradient).
+    """
+    ``J_i`` of (5.35) for any predicted own trajectory on the horizon grid (no gradient).
 
     ``z`` (complex positions [m]), ``th`` [rad] and ``v`` [m/s] are arrays of
     shape ``(K,)`` on ``s_k = k dt``, ``k = 1..K``; the neighbours and the
@@ -334,7 +339,8 @@ def trajectory_cost(z, th, v, ahead, behind, target, params):
 
 
 def consensus_update(gamma, grad, ahead, behind, params):
-    """Gradient-plus-consensus update (5.37), then the limits.
+    """
+    Gradient-plus-consensus update (5.37), then the limits.
 
     ``gamma_i+ = gamma_i - mu dJ_i/dgamma_i - sum_{j in N_i} alpha (gamma_i - gamma_j)``,
     over the valid neighbours; ``v`` is clipped to ``[v_min, v_max]`` and
@@ -355,7 +361,8 @@ def consensus_update(gamma, grad, ahead, behind, params):
 
 
 def agent_step(own, gamma, ahead, behind, target, params):
-    """One control step of Alg. 3 for one agent (or a batch of agents).
+    """
+    One control step of Alg. 3 for one agent (or a batch of agents).
 
     Parameters
     ----------
@@ -368,6 +375,7 @@ def agent_step(own, gamma, ahead, behind, target, params):
     target : Target
         Target measurement at step ``k``.
     params : AgentParams
+        Gains, horizon, limits and cost weights of the agent.
 
     Returns
     -------
@@ -376,6 +384,7 @@ def agent_step(own, gamma, ahead, behind, target, params):
         gradient at the old ``gamma_i``.  Where the inputs make the update
         non-finite (a NaN pose or message), the old set-points are kept
         (clipped to the limits; 0 if they are not finite either).
+
     """
     with np.errstate(all='ignore'):
         J, gv, gb = cost_and_gradient(own, gamma, ahead, behind, target, params)

@@ -1,4 +1,5 @@
-"""Formation graphs for the readiness analysis (dissertation Ch. 4, Fig. 4.1).
+"""
+Formation graphs for the readiness analysis (dissertation Ch. 4, Fig. 4.1).
 
 Node numbering (used everywhere in :mod:`merlin_convoy.readiness`):
 followers ``0 .. N_f - 1`` sit counter-clockwise on a circle of radius
@@ -19,7 +20,8 @@ import numpy as np
 
 
 def ring_positions(n_followers, radius):
-    """Initial configuration ``x*`` (4.23): followers evenly on the circle, leader at the centre.
+    """
+    Place the initial configuration ``x*`` (4.23): followers evenly on the circle, leader in the centre.
 
     Parameters
     ----------
@@ -33,6 +35,7 @@ def ring_positions(n_followers, radius):
     ndarray, shape (N_f + 1, 2)
         Rows ``x_i* = R [cos alpha_i, sin alpha_i]``, ``alpha_i = 2 pi i / N_f``,
         and the leader ``x_l* = 0`` last [m].
+
     """
     alpha = 2.0 * math.pi * np.arange(n_followers) / n_followers  # [rad]
     pos = np.zeros((n_followers + 1, 2))
@@ -42,7 +45,8 @@ def ring_positions(n_followers, radius):
 
 
 def ring_with_spokes(n_followers):
-    """Edge list of Fig. 4.1: each follower to its two ring neighbours and to the leader.
+    """
+    Edge list of Fig. 4.1: each follower to its two ring neighbours and to the leader.
 
     Returns
     -------
@@ -50,6 +54,7 @@ def ring_with_spokes(n_followers):
         Ring edges ``(i, i + 1 mod N_f)`` then spokes ``(i, N_f)``;
         ``M = 2 N_f``.  Needs ``N_f >= 3`` (for ``N_f = 2`` the two ring
         edges would coincide).
+
     """
     if n_followers < 3:
         raise ValueError(f'ring with spokes needs n_followers >= 3, got {n_followers}')
@@ -60,7 +65,8 @@ def ring_with_spokes(n_followers):
 
 
 def incidence_matrix(edges, n_nodes):
-    """Incidence matrix ``D`` of (2.13): ``-1`` at the tail, ``+1`` at the head of each edge.
+    """
+    Incidence matrix ``D`` of (2.13): ``-1`` at the tail, ``+1`` at the head of each edge.
 
     Parameters
     ----------
@@ -72,6 +78,7 @@ def incidence_matrix(edges, n_nodes):
     Returns
     -------
     ndarray, shape (N, M)
+
     """
     edges = np.asarray(edges, dtype=int)
     D = np.zeros((n_nodes, len(edges)))
@@ -105,7 +112,8 @@ def connected_to(edges, n_nodes, root):
 
 
 def check_edges(edges, weights, n_followers, source='edges'):
-    """Validate an edge list over ``N_f`` followers plus the leader.
+    """
+    Validate an edge list over ``N_f`` followers plus the leader.
 
     Raises ``ValueError`` naming the problem.
 

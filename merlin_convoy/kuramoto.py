@@ -1,4 +1,5 @@
-"""Balanced circular deployment: cycle graph, Kuramoto and cosine-Kuramoto (Sec. 5.2-5.3).
+"""
+Balanced circular deployment: cycle graph, Kuramoto and cosine-Kuramoto (Sec. 5.2-5.3).
 
 Symbols follow the dissertation: ``D`` is the cycle incidence matrix (5.3),
 ``psi`` Kuramoto phases, ``phi`` the polar angles of the agents on their
@@ -20,7 +21,8 @@ MIN_GAP = 1e-9
 
 
 def cycle_incidence(N):
-    """Cycle incidence matrix ``D`` in R^{N x N}, Eq. (2.14)/(5.3).
+    """
+    Cycle incidence matrix ``D`` in R^{N x N}, Eq. (2.14)/(5.3).
 
     Column ``j`` is the edge ``v_j -> v_{j+1}`` (``v_N -> v_1`` for the last):
     ``-1`` in row ``j`` (tail) and ``+1`` in row ``j+1`` (head).  Hence
@@ -30,6 +32,7 @@ def cycle_incidence(N):
     ----------
     N : int
         Number of agents, ``>= 3`` (a cycle needs three vertices).
+
     """
     if isinstance(N, bool) or not isinstance(N, (int, np.integer)) or N < 3:
         raise ValueError(f'N must be an integer >= 3, got {N!r}')
@@ -54,7 +57,8 @@ def _as_angles(name, values):
 
 
 def kuramoto_rate(psi, omega, K):
-    """Ring Kuramoto phase rates ``psi_dot = omega - K D sin(D^T psi)``, Eq. (5.5).
+    """
+    Ring Kuramoto phase rates ``psi_dot = omega - K D sin(D^T psi)``, Eq. (5.5).
 
     Per agent ``psi_dot_i = omega_i - K [sin(psi_i - psi_{i-1}) + sin(psi_i - psi_{i+1})]``
     [rad/s]: nearest-neighbour coupling with gain ``K`` [1/s].
@@ -66,7 +70,8 @@ def kuramoto_rate(psi, omega, K):
 
 
 def cosine_kuramoto_rate(phi, K):
-    """Cosine-Kuramoto rates ``phi_dot = K D cos(D^T phi)``, Eq. (5.7).
+    """
+    Cosine-Kuramoto rates ``phi_dot = K D cos(D^T phi)``, Eq. (5.7).
 
     Per agent ``phi_dot_i = K [cos(phi_i - phi_{i-1}) - cos(phi_{i+1} - phi_i)]``
     [rad/s]: an agent moves toward its larger neighbouring gap.
@@ -77,7 +82,8 @@ def cosine_kuramoto_rate(phi, K):
 
 
 def gaps(phi):
-    """Gaps ``x = D^T phi mod 2 pi`` [rad] between consecutive agents (proof of Thm 5.1).
+    """
+    Gaps ``x = D^T phi mod 2 pi`` [rad] between consecutive agents (proof of Thm 5.1).
 
     ``x_i`` is the CCW angle from agent ``i`` to agent ``i+1``; for ordered,
     distinct angles ``sum(x) = 2 pi``.
@@ -87,7 +93,8 @@ def gaps(phi):
 
 
 def check_ordered(phi, name='phi'):
-    """Refuse angles that Thm 5.1 does not cover: fewer than 3, not CCW ordered, or coincident.
+    """
+    Refuse angles that Thm 5.1 does not cover: fewer than 3, not CCW ordered, or coincident.
 
     Returns the angles as a float array.  Raises ``ValueError`` naming
     ``name`` and the smallest gap, when two agents coincide or the order
@@ -106,7 +113,8 @@ def check_ordered(phi, name='phi'):
 
 
 def lyapunov(phi):
-    """Lyapunov function ``V = 1/2 ||x||^2`` of the gaps, Eq. (5.8) [rad^2].
+    """
+    Lyapunov function ``V = 1/2 ||x||^2`` of the gaps, Eq. (5.8) [rad^2].
 
     Its minimum on the simplex ``sum(x) = 2 pi`` is ``2 pi^2 / N`` at equal gaps.
     """
@@ -115,7 +123,8 @@ def lyapunov(phi):
 
 
 def deploy(phi0, K=10.0, dt=0.01, steps=200):
-    """Euler integration of the cosine-Kuramoto deployment (5.7), (5.14).
+    """
+    Euler integration of the cosine-Kuramoto deployment (5.7), (5.14).
 
     ``phi^{k+1} = phi^k + dt K D cos(D^T phi^k)``.  The linearisation at
     balance is stable for ``dt < 1 / (2 K sin(2 pi / N))``.
@@ -137,6 +146,7 @@ def deploy(phi0, K=10.0, dt=0.01, steps=200):
         Polar angles [rad] (not wrapped).
     V : ndarray, shape (steps + 1,)
         Lyapunov function (5.8) at each step [rad^2].
+
     """
     phi = check_ordered(phi0, 'phi0')
     if not (math.isfinite(K) and K > 0):
@@ -154,7 +164,8 @@ def deploy(phi0, K=10.0, dt=0.01, steps=200):
 
 
 def kuramoto(psi0, omega, K, dt=0.01, steps=1000):
-    """Euler integration of the ring Kuramoto model (5.5); returns ``(psi, psi_dot)`` per step.
+    """
+    Euler integration of the ring Kuramoto model (5.5); returns ``(psi, psi_dot)`` per step.
 
     ``psi`` has shape ``(steps + 1, N)``; ``psi_dot`` the rates (5.5) at each row [rad/s].
     """
@@ -175,7 +186,8 @@ def kuramoto(psi0, omega, K, dt=0.01, steps=1000):
 
 
 def join(phi_settled, phi_new):
-    """Insert newcomers into the ring, keeping the cycle topology (Fig. 5.5).
+    """
+    Insert newcomers into the ring, keeping the cycle topology (Fig. 5.5).
 
     The settled agents and the newcomers are merged and re-indexed CCW by
     polar angle, so each agent's two neighbours are its angular neighbours
@@ -198,6 +210,7 @@ def join(phi_settled, phi_new):
     ValueError
         When a newcomer coincides with another agent (Fig. 5.5 draws them
         "non-overlapping") or the merged ring has fewer than 3 agents.
+
     """
     old = np.asarray(phi_settled, dtype=float).ravel() % TWO_PI
     new = np.asarray(phi_new, dtype=float).ravel() % TWO_PI

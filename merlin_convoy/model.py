@@ -1,4 +1,5 @@
-"""Convoy model (Sec. 5.4.2): target and radius schedules, dynamics (5.15), arcs (5.19).
+"""
+Convoy model (Sec. 5.4.2): target and radius schedules, dynamics (5.15), arcs (5.19).
 
 The convoy state is ``q = [x^T, y^T, theta^T, c^T, r]^T`` in R^{3N+3}: rear-axle
 positions [m] and headings [rad] of the N cars, target position ``c`` [m]
@@ -10,8 +11,8 @@ are piecewise linear and known in closed form.
 Agents are indexed counter-clockwise around the target; agent ``i``'s ring
 neighbours are ``i - 1`` (behind) and ``i + 1`` (ahead), modulo N.
 """
-import math
 from dataclasses import dataclass, field
+import math
 from typing import Tuple
 
 import numpy as np
@@ -31,7 +32,8 @@ def _finite(name, value):
 
 @dataclass(frozen=True)
 class Phase:
-    """One phase of the target schedule, from ``t0`` [s] until the next phase.
+    """
+    One phase of the target schedule, from ``t0`` [s] until the next phase.
 
     ``velocity`` is ``f_c`` [m/s] (2-vector), ``r_rate`` is ``f_r`` [m/s].
     """
@@ -44,7 +46,8 @@ class Phase:
 
 @dataclass(frozen=True)
 class Schedule:
-    """Target motion ``f_c(t)`` and radius change ``f_r(t)`` of (5.15), piecewise constant.
+    """
+    Target motion ``f_c(t)`` and radius change ``f_r(t)`` of (5.15), piecewise constant.
 
     Parameters
     ----------
@@ -57,6 +60,7 @@ class Schedule:
     r_min : float
         Floor of the radius [m], ``> 0``: ``f_r`` becomes 0 when ``r`` reaches
         it (scenario 2 of 5.5.1 would reach 0 at t = 9 s).
+
     """
 
     c0: Tuple[float, float] = (0.0, 0.0)
@@ -100,11 +104,11 @@ class Schedule:
         return max(0, int(np.searchsorted(self._starts, t, side='right')) - 1)
 
     def f_c(self, t):
-        """Target velocity ``f_c(t)`` [m/s] of (5.15)."""
+        """Return the target velocity ``f_c`` [m/s] of (5.15) at time ``t``."""
         return self._vel[self._k(t)].copy()
 
     def f_r(self, t):
-        """Radius rate ``f_r(t)`` [m/s] of (5.15); 0 once ``r`` sits on ``r_min``."""
+        """Return the radius rate ``f_r`` [m/s] of (5.15) at ``t``; 0 once ``r`` sits on ``r_min``."""
         k = self._k(t)
         rate = self._rr[k]
         if rate < 0 and self.r(t) <= self.r_min:
@@ -112,12 +116,12 @@ class Schedule:
         return float(rate)
 
     def c(self, t):
-        """Target position ``c(t)`` [m]."""
+        """Return the target position ``c`` [m] at time ``t``."""
         k = self._k(t)
         return self._c_at[k] + self._vel[k] * (t - self._starts[k])
 
     def r(self, t):
-        """Desired radius ``r(t)`` [m], floored at ``r_min``."""
+        """Return the desired radius ``r`` [m] at time ``t``, floored at ``r_min``."""
         k = self._k(t)
         return max(self.r_min, self._r_at[k] + self._rr[k] * (t - self._starts[k]))
 
@@ -126,8 +130,9 @@ class Schedule:
         return [float(s) for s in self._starts]
 
 
-def convoy_rate(q, v, beta, t, schedule, l):
-    """Convoy dynamics ``q_dot`` of Eq. (5.15).
+def convoy_rate(q, v, beta, t, schedule, ell):
+    """
+    Convoy dynamics ``q_dot`` of Eq. (5.15).
 
     ``q_dot = [v * cos(theta); v * sin(theta); v * tan(beta) / l; f_c(t); f_r(t)]``
     with ``*`` the element-wise product.
@@ -141,14 +146,16 @@ def convoy_rate(q, v, beta, t, schedule, l):
     t : float
         Time [s].
     schedule : Schedule
-    l : float
-        Wheelbase [m].
+        The target's motion, for ``f_c(t)`` and ``f_r(t)``.
+    ell : float
+        Wheelbase ``l`` [m].
+
     """
     q = np.asarray(q, dtype=float)
     N = (q.size - 3) // 3
     th = q[2 * N:3 * N]
     return np.concatenate([v * np.cos(th), v * np.sin(th),            # Eq. (5.15) [m/s]
-                           v * np.tan(beta) / l,                      # Eq. (5.15) [rad/s]
+                           v * np.tan(beta) / ell,                    # Eq. (5.15) [rad/s]
                            schedule.f_c(t), [schedule.f_r(t)]])       # Eq. (5.15) [m/s]
 
 
@@ -160,7 +167,8 @@ def _complex(re, im):
 
 
 def phi12(a, second=True):
-    """``phi1(i a) = int_0^1 e^{i a s} ds`` and ``phi2(i a) = int_0^1 s e^{i a s} ds`` for real ``a``.
+    """
+    ``phi1(i a) = int_0^1 e^{i a s} ds`` and ``phi2(i a) = int_0^1 s e^{i a s} ds`` for real ``a``.
 
     ``phi1 = (sin a + i (1 - cos a)) / a`` and
     ``phi2 = ((cos a + a sin a - 1) + i (sin a - a cos a)) / a^2``, sharing one
@@ -191,17 +199,26 @@ def phi12(a, second=True):
 
 
 def phi1(a):
-    """``phi1(i a) = (e^{i a} - 1) / (i a) = int_0^1 e^{i a s} ds`` for real ``a``, see :func:`phi12`."""
+    """
+    Evaluate phi1 at ``i a`` for real ``a``, see :func:`phi12`.
+
+    ``phi1(i a) = (e^{i a} - 1) / (i a) = int_0^1 e^{i a s} ds``.
+    """
     return phi12(a, second=False)[0]
 
 
 def phi2(a):
-    """``phi2(i a) = int_0^1 s e^{i a s} ds = (e^{i a} (1 - i a) - 1) / a^2`` for real ``a``, see :func:`phi12`."""
+    """
+    Evaluate phi2 at ``i a`` for real ``a``, see :func:`phi12`.
+
+    ``phi2(i a) = int_0^1 s e^{i a s} ds = (e^{i a} (1 - i a) - 1) / a^2``.
+    """
     return phi12(a)[1]
 
 
-def arc(x, y, theta, v, beta, t, l):
-    """Closed-form trajectory of (2.20) with constant set-points (5.19).
+def arc(x, y, theta, v, beta, t, ell):
+    """
+    Closed-form trajectory of (2.20) with constant set-points (5.19).
 
     With ``w = v tan(beta) / l``: ``theta(t) = theta + w t`` and
     ``x(t) + i y(t) = x + i y + v t e^{i theta} (e^{i w t} - 1) / (i w t)``,
@@ -209,7 +226,7 @@ def arc(x, y, theta, v, beta, t, l):
 
     All arguments broadcast; returns ``(x_t, y_t, theta_t)``.
     """
-    w = v * np.tan(beta) / l                                # Eq. (2.20) [rad/s]
+    w = v * np.tan(beta) / ell                              # Eq. (2.20) [rad/s]
     E = t * np.exp(1j * theta) * phi1(w * t)                # int_0^t e^{i(theta + w s)} ds [s]
     z = x + 1j * y + v * E                                  # Eq. (5.19) arc [m]
     return z.real, z.imag, theta + w * t

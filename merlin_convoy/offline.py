@@ -1,4 +1,5 @@
-"""Offline convoy simulator (no ROS, deterministic) and its command line.
+"""
+Offline convoy simulator (no ROS, deterministic) and its command line.
 
 :func:`simulate` runs N cars around a target that follows a
 :class:`~merlin_convoy.model.Schedule`, with either
@@ -28,19 +29,18 @@ with ``CASE`` one of ``deploy``, ``join``, ``centralized_static``,
 ``experiment`` (see :data:`CASES` and docs/convoy.md).
 """
 import argparse
+from dataclasses import dataclass, field
 import json
 import math
 import sys
 import time
-from dataclasses import dataclass, field
 from typing import Optional, Tuple
-
-import numpy as np
 
 from merlin_convoy import centralized as cen
 from merlin_convoy import kuramoto as kur
-from merlin_convoy.decentralized import AgentParams, Neighbour, Pose, Target, agent_step
-from merlin_convoy.model import Phase, Schedule, arc, on_circle
+from merlin_convoy.decentralized import agent_step, AgentParams, Neighbour, Pose, Target
+from merlin_convoy.model import arc, on_circle, Phase, Schedule
+import numpy as np
 
 TWO_PI = 2.0 * math.pi
 STRATEGIES = ('decentralized', 'centralized')
@@ -48,7 +48,8 @@ STRATEGIES = ('decentralized', 'centralized')
 
 @dataclass(frozen=True)
 class ConvoyConfig:
-    """One offline convoy run.
+    """
+    One offline convoy run.
 
     Parameters
     ----------
@@ -90,6 +91,7 @@ class ConvoyConfig:
     silent : tuple of (int, float)
         ``(agent, t)`` pairs: from ``t`` [s] the agent stops sending (its
         neighbours see its data age).
+
     """
 
     N: int = 4
@@ -133,7 +135,8 @@ class ConvoyConfig:
 
 
 def initial_angles(N, seed, min_gap, jitter=None):
-    """Random CCW-ordered polar angles [rad] (seeded, repeatable).
+    """
+    Random CCW-ordered polar angles [rad] (seeded, repeatable).
 
     ``jitter = None``: uniform, at least ``min_gap`` apart; else balanced
     angles ``2 pi i / N`` moved by uniform offsets in ``+-jitter pi / N``.
@@ -202,7 +205,7 @@ def simulate(config):
     C = np.empty((T, 2))
     R = np.empty(T)
     P = cfg.params
-    l = P.wheelbase if cfg.strategy == 'decentralized' else cfg.central_wheelbase
+    ell = P.wheelbase if cfg.strategy == 'decentralized' else cfg.central_wheelbase
     v = np.full(N, float(cfg.gamma0[0]))
     b = np.full(N, float(cfg.gamma0[1]))
     # last message of every agent: pose, gamma, time stamp [s]
@@ -230,7 +233,7 @@ def simulate(config):
             if cfg.silent:
                 v = np.where(t < silent_from, v, 0.0)         # a silent agent has stopped
         else:
-            lp = cen.law(x, y, th, gam, c, r, fc, fr, l)
+            lp = cen.law(x, y, th, gam, c, r, fc, fr, ell)
             v, b, J = lp.v, lp.beta, np.nan
         X[k], Y[k], TH[k], V[k], B[k], JJ[k] = x, y, th, v, b, J
         C[k], R[k] = c, r
@@ -241,14 +244,14 @@ def simulate(config):
                 m[send] = val[send]
         if k == T - 1:
             break
-        x, y, th = arc(x, y, th, v, b, dt, l)                 # exact (2.20) over the step
+        x, y, th = arc(x, y, th, v, b, dt, ell)               # exact (2.20) over the step
     dx, dy = X - C[:, :1], Y - C[:, 1:]
     err = np.hypot(dx, dy) - R[:, None]
     ang = np.arctan2(dy, dx)
     gp = (np.roll(ang, -1, axis=1) - ang) % TWO_PI
     spacing = np.abs(gp - TWO_PI / N).max(axis=1)
     mind = min_distances(X, Y)
-    omega = V * np.tan(B) / l
+    omega = V * np.tan(B) / ell
     out = {'x': X, 'y': Y, 'theta': TH, 'v': V, 'beta': B, 'omega': omega, 'radial_error': err,
            'gaps': gp, 'J': JJ}
     effort = (out['v'] ** 2 + out['omega'] ** 2).sum(axis=1)
@@ -264,7 +267,8 @@ def default_windows(phase_starts, duration, settle=5.0):
 
 
 def summarize(result, windows=None, settle=5.0):
-    """The convoy metrics of docs/convoy.md as a JSON-ready dict.
+    """
+    Compute the convoy metrics of docs/convoy.md as a JSON-ready dict.
 
     ``radial_rms``/``radial_max`` [m] pool all agents against ``r(t)`` and,
     with ``spacing_max`` [rad] (max ``|gap - 2 pi / N|``), are taken over the
@@ -300,7 +304,7 @@ def summarize(result, windows=None, settle=5.0):
 #: 5.5.2's four phases with the choices the text leaves open (docs/convoy.md):
 #: target speed 0.05 m/s, headings 0, 90, 180, 270 deg, linear radius ramps of 0.1 m/s.
 def phases_552(speed=0.05):
-    """The four phases of 5.5.2 as a :class:`Schedule` (r0 = 2.5 m)."""
+    """Return the four phases of 5.5.2 as a :class:`Schedule` (r0 = 2.5 m)."""
     def vel(deg):
         a = math.radians(deg)
         return (speed * math.cos(a), speed * math.sin(a))
@@ -315,7 +319,7 @@ def phases_552(speed=0.05):
 
 
 def phases_experiment():
-    """The three steps of 5.6 on a 6 m x 6 m field, 3 robots (choices in docs/convoy.md)."""
+    """Return the three steps of 5.6 on a 6 m x 6 m field, 3 robots (choices in docs/convoy.md)."""
     return Schedule(c0=(0.0, 0.0), r0=2.0, phases=(
         Phase(0.0, name='1 balanced deployment'),
         Phase(10.0, (0.0, 0.0), -0.05, '2 shrink 2.0 -> 1.5 while static'),

@@ -1,4 +1,5 @@
-"""Readiness of a ring of car-like followers around a leader (dissertation Ch. 4, App. B).
+"""
+Readiness of a ring of car-like followers around a leader (dissertation Ch. 4, App. B).
 
 Pure numpy; no rclpy.  Symbols follow the dissertation, with the renames its
 notes ask for (``../shared/design/ch4-ch5-notes.md`` section 0.5):
@@ -32,12 +33,11 @@ RK4 scheme (backpropagation through the stages), i.e. the derivative of the
 computed J to rounding error.  Its continuous limit is the costate system
 (4.28)-(4.32), which :func:`costate_rhs` implements for reference.
 """
-import math
 from dataclasses import dataclass, field
-
-import numpy as np
+import math
 
 from merlin_convoy import graph as G
+import numpy as np
 
 # --------------------------------------------------------------------------
 # edge-tension energy (4.9)-(4.14)
@@ -56,7 +56,8 @@ def tension(r, c, d):
 
 
 def energy(x, edges, c, d):
-    """Edge-tension energy ``E(x) = sum_k 1/2 e_k(||x_i - x_j||)^2`` (4.9)-(4.11).
+    """
+    Edge-tension energy ``E(x) = sum_k 1/2 e_k(||x_i - x_j||)^2`` (4.9)-(4.11).
 
     The double sum of (4.9) counts every edge twice and (4.10) halves it
     again, so ``E = sum over the M edges of e_k^2 / 2``.
@@ -66,12 +67,14 @@ def energy(x, edges, c, d):
     x : ndarray, shape (..., N, 2)
         Positions [m].
     edges : array_like of int, shape (M, 2)
+        The edges ``(i, j)``, indices into ``N``.
     c, d : ndarray, shape (M,)
         Weights ``c_ij > 0`` and rest lengths ``d_ij`` [m].
 
     Returns
     -------
     ndarray, shape (...)
+
     """
     r = np.linalg.norm(edge_vectors(x, edges), axis=-1)
     return 0.5 * np.sum(tension(r, c, d) ** 2, axis=-1)  # Eq. (4.9)-(4.10)
@@ -88,7 +91,8 @@ def weight_w2(r, c, d):
 
 
 def energy_gradient(x, edges, c, d, D=None):
-    """``(dE/dx)^T = ((D W1 D^T) (x) I_2) x`` (unnumbered, L1280), shape ``(..., N, 2)``.
+    """
+    ``(dE/dx)^T = ((D W1 D^T) (x) I_2) x`` (unnumbered, L1280), shape ``(..., N, 2)``.
 
     Row ``i`` is ``-mu_i`` of (4.14): ``sum_j w_ij (x_i - x_j)``.
     ``D`` is the incidence matrix (built from ``edges`` when omitted).
@@ -101,8 +105,12 @@ def energy_gradient(x, edges, c, d, D=None):
 
 
 def rigidity_matrix(x, edges):
-    """Rigidity matrix ``R(x)``, shape ``(M, 2N)``: row ``k = (i, j)`` holds ``(x_i - x_j)^T``
-    in block ``i`` and ``(x_j - x_i)^T`` in block ``j`` (standard; the text does not define it)."""
+    """
+    Build the rigidity matrix ``R(x)``, shape ``(M, 2N)``.
+
+    Row ``k = (i, j)`` holds ``(x_i - x_j)^T`` in block ``i`` and
+    ``(x_j - x_i)^T`` in block ``j`` (standard; the text does not define it).
+    """
     edges = np.asarray(edges, dtype=int)
     n = x.shape[0]
     R = np.zeros((len(edges), 2 * n))
@@ -114,7 +122,8 @@ def rigidity_matrix(x, edges):
 
 
 def energy_hessian(x, edges, c, d):
-    """``d2E/dx2 = (D W1 D^T) (x) I_2 + R(x)^T W2(x) R(x)`` (L1284), shape ``(2N, 2N)``.
+    """
+    ``d2E/dx2 = (D W1 D^T) (x) I_2 + R(x)^T W2(x) R(x)`` (L1284), shape ``(2N, 2N)``.
 
     At ``x*`` the first term vanishes ([W1]_kk = 0) and ``W2 = diag((c/d)^2)`` (4.12)-(4.13).
     """
@@ -142,17 +151,17 @@ def hessian_vector(x, v, D, c, d):
 
 
 def p3(theta):
-    """``p3(theta) = [cos theta, sin theta]^T`` (4.21), shape ``(..., 2)``."""
+    """Return ``p3 = [cos theta, sin theta]^T`` (4.21) at ``theta``, shape ``(..., 2)``."""
     return np.stack([np.cos(theta), np.sin(theta)], axis=-1)
 
 
 def p2(theta):
-    """``p2(theta) = [-sin theta, cos theta]^T`` (4.19) ``= dp3/dtheta``."""
+    """Return ``p2 = [-sin theta, cos theta]^T`` (4.19) ``= dp3/dtheta`` at ``theta``."""
     return np.stack([-np.sin(theta), np.cos(theta)], axis=-1)
 
 
 def p1(theta, wheelbase, eps, phi):
-    """``p1(theta) = l p3(theta) + eps p3(theta - phi)`` (4.19, general wheelbase ``l``)."""
+    """Return ``p1 = l p3(theta) + eps p3(theta - phi)`` (4.19, general wheelbase ``l``)."""
     return wheelbase * p3(theta) + eps * p3(theta - phi)
 
 
@@ -172,7 +181,8 @@ def off_centre_point(x, theta, wheelbase, eps, phi):
 
 
 def point_jacobian(theta, wheelbase, eps, phi):
-    """``M(theta)`` of (4.18), ``z' = M [v; omega]``.
+    """
+    ``M(theta)`` of (4.18), ``z' = M [v; omega]``.
 
     Columns ``p3(theta)`` and ``l p2(theta) + eps p2(theta - phi)``;
     ``det M = l + eps cos phi`` (the text's form is ``l = 1``).
@@ -181,7 +191,8 @@ def point_jacobian(theta, wheelbase, eps, phi):
 
 
 def control(mu, theta, wheelbase, eps, phi):
-    """``[v_i; omega_i] = eta [p1(theta_i)^T; p2(theta_i)^T] mu_i`` (4.19): ``M^{-1} mu``.
+    """
+    ``[v_i; omega_i] = eta [p1(theta_i)^T; p2(theta_i)^T] mu_i`` (4.19): ``M^{-1} mu``.
 
     Parameters
     ----------
@@ -189,12 +200,16 @@ def control(mu, theta, wheelbase, eps, phi):
         Desired velocity of the off-centre point (4.14) [m/s].
     theta : ndarray, shape (...)
         Headings [rad].
+    wheelbase, eps, phi : float
+        Wheelbase ``l`` [m], offset ``eps`` [m] and angle ``phi`` [rad] of the
+        controlled point (4.17).
 
     Returns
     -------
     v, omega : ndarray, shape (...)
         Speed [m/s] and yaw rate [rad/s]; the steering angle is
         ``beta = atan(l omega / v)`` (singular at ``v = 0``; simulate with ``(v, omega)``).
+
     """
     k = control_gain(wheelbase, eps, phi)
     v = k * np.sum(p1(theta, wheelbase, eps, phi) * mu, axis=-1)   # Eq. (4.19) [m/s]
@@ -223,7 +238,8 @@ MAX_STAGE_BYTES = 1e9
 
 @dataclass
 class Readiness:
-    """One readiness problem (4.27): ring, graph, car parameters, jump, horizon, quadrature.
+    """
+    One readiness problem (4.27): ring, graph, car parameters, jump, horizon, quadrature.
 
     Parameters
     ----------
@@ -250,7 +266,9 @@ class Readiness:
     edges, weights : array_like, optional
         Edge list over nodes ``0..N_f`` (leader ``N_f``) and weights ``c_ij``;
         default the ring with spokes of Fig. 4.1 with ``c_ij = 1``.
+
     """
+
     n_followers: int = DEFAULTS['n_followers']
     radius: float = DEFAULTS['radius']
     wheelbase: float = DEFAULTS['wheelbase']
@@ -379,7 +397,8 @@ def wrap(angle):
 
 
 def deviation_from_tangential(prob, theta):
-    """``theta_i - (alpha_i + pi/2)`` wrapped; **positive inward** (toward the leader) [rad].
+    """
+    ``theta_i - (alpha_i + pi/2)`` wrapped; **positive inward** (toward the leader) [rad].
 
     For counter-clockwise tangential headings the centre lies at
     ``alpha_i + pi``, so turning toward it increases the heading.
@@ -396,12 +415,12 @@ def _frames(prob, theta):
     """``p1, p2, p3, p4`` of (4.19), (4.21), (4.32) at ``theta`` in one pass, each ``(..., 2)``."""
     c, sn = np.cos(theta), np.sin(theta)
     cp, sp = math.cos(prob.phi), math.sin(prob.phi)
-    l, e = prob.wheelbase, prob.eps
+    ell, e = prob.wheelbase, prob.eps
     q3 = np.stack([c, sn], axis=-1)                              # p3(theta)
     q2 = np.stack([-sn, c], axis=-1)                             # p2(theta)
     r3 = np.stack([c * cp + sn * sp, sn * cp - c * sp], axis=-1)  # p3(theta - phi)
     r2 = np.stack([-(sn * cp - c * sp), c * cp + sn * sp], axis=-1)  # p2(theta - phi)
-    return l * q3 + e * r3, q2, q3, l * q2 + e * r2
+    return ell * q3 + e * r3, q2, q3, ell * q2 + e * r2
 
 
 def _positions(prob, s, leader):
@@ -411,7 +430,8 @@ def _positions(prob, s, leader):
 
 
 def closed_loop(prob, s, leader):
-    """Right-hand side of (4.20) for stacked states ``s = [x_i, y_i, theta_i]``.
+    """
+    Right-hand side of (4.20) for stacked states ``s = [x_i, y_i, theta_i]``.
 
     ``x_i' = v_i p3(theta_i)``, ``theta_i' = omega_i`` with ``v_i = eta p1_i . mu_i``,
     ``omega_i = eta p2_i . mu_i`` and ``mu_i = -(dE/dx_i)^T`` (4.14), i.e.
@@ -420,6 +440,8 @@ def closed_loop(prob, s, leader):
 
     Parameters
     ----------
+    prob : Readiness
+        The problem.
     s : ndarray, shape (..., N_f, 3)
         Rear-axle positions [m] and headings [rad].
     leader : ndarray, shape (..., 2)
@@ -428,6 +450,7 @@ def closed_loop(prob, s, leader):
     Returns
     -------
     ndarray, shape (..., N_f, 3)
+
     """
     g = energy_gradient(_positions(prob, s, leader), prob.edges, prob.weights, prob.d,
                         prob.D)[..., :-1, :]
@@ -440,7 +463,8 @@ def closed_loop(prob, s, leader):
 
 
 def closed_loop_vjp(prob, s, leader, a):
-    """``(d g / d s)^T a`` for the closed loop (4.20); ``a`` has the shape of ``s``.
+    """
+    ``(d g / d s)^T a`` for the closed loop (4.20); ``a`` has the shape of ``s``.
 
     This is the right-hand side of the costate equations (4.29)-(4.32) up to sign:
     ``xi_x' = eta H_ff (P1 P3^T xi_x + P2 xi_theta)`` and
@@ -464,7 +488,8 @@ def closed_loop_vjp(prob, s, leader, a):
 
 
 def costate_rhs_matrix(prob, s, leader, xi):
-    """The costate dynamics (4.31)-(4.32) in the text's block-matrix form (one state ``(N_f, 3)``).
+    """
+    Evaluate the costate dynamics (4.31)-(4.32) in the text's block-matrix form (one state ``(N_f, 3)``).
 
     ``xi_x' = eta H_ff (P1 P3^T xi_x + P2 xi_theta)`` (4.31) and
     ``xi_theta' = eta [dE/dx_f] ((P1 P2^T + P4 P3^T) xi_x - P3 xi_theta)`` (4.32,
@@ -500,7 +525,8 @@ def costate_rhs(prob, s, leader, xi):
 
 
 def energy_rate_terms(prob, s, leader):
-    """Per-follower terms ``-eta (g_i . p1_i)(g_i . p3_i)`` of ``V'`` (4.22), shape ``(..., N_f)``.
+    """
+    Per-follower terms ``-eta (g_i . p1_i)(g_i . p3_i)`` of ``V'`` (4.22), shape ``(..., N_f)``.
 
     ``g_i = (dE/dx_i)^T``.  Each is ``<= 0`` for ``phi = 0`` (it equals
     ``-eta (l + eps) (g_i . p3_i)^2``); for ``phi != 0`` it is positive on a band
@@ -522,7 +548,8 @@ def energy_rate(prob, s, leader):
 
 
 def positive_rate_fraction(wheelbase, eps, phi):
-    """Fraction of headings with a positive per-follower term of ``V'`` (4.22).
+    """
+    Fraction of headings with a positive per-follower term of ``V'`` (4.22).
 
     ``atan(eps |sin phi| / (l + eps cos phi)) / pi`` (0 for ``phi = 0``).
     """
@@ -530,7 +557,8 @@ def positive_rate_fraction(wheelbase, eps, phi):
 
 
 def prop41_counterexample(prob, theta_l=0.0, margin=0.5):
-    """A state near ``X*`` with ``V' > 0`` along (4.20) when ``phi != 0``: Prop. 4.1 fails.
+    """
+    Find a state near ``X*`` with ``V' > 0`` along (4.20) when ``phi != 0``: Prop. 4.1 fails.
 
     Followers at ``x_f*``, leader jumped by ``delta x_l(theta_l)`` (4.24)-(4.25).
     Follower ``i`` gets the heading ``theta_i = angle(g_i) + psi`` with
@@ -547,6 +575,7 @@ def prop41_counterexample(prob, theta_l=0.0, margin=0.5):
     leader : ndarray, shape (2,)
     rate : float
         ``V'`` at that state.
+
     """
     leader = prob.x_star[-1] + leader_perturbation(theta_l, prob.perturbation)
     s = np.zeros((prob.n_followers, 3))
@@ -573,10 +602,13 @@ def initial_state(prob, theta0):
 
 
 def simulate(prob, theta0, record=False):
-    """Integrate (4.20) over ``[0, T]`` for every direction with RK4.
+    """
+    Integrate (4.20) over ``[0, T]`` for every direction with RK4.
 
     Parameters
     ----------
+    prob : Readiness
+        The problem.
     theta0 : ndarray, shape (..., N_f)
         Initial headings [rad]; leading axes are evaluated together.
     record : bool
@@ -588,6 +620,7 @@ def simulate(prob, theta0, record=False):
     stages : list
         ``(y1, y2, y3, y4)`` stage inputs of every step (for :func:`_adjoint`).
     energies : ndarray or None
+
     """
     s = initial_state(prob, theta0)
     leader = np.broadcast_to(prob.leader, s.shape[:-2] + (2,))      # Eq. (4.27): x_l(0)
@@ -638,7 +671,8 @@ def _terminal_energy(prob, s_T):
 
 
 def cost(prob, theta0):
-    """Readiness cost ``J(theta0)`` (4.26)/(4.27), the mean of ``E(x(T))`` over the K directions.
+    """
+    Readiness cost ``J(theta0)`` (4.26)/(4.27), the mean of ``E(x(T))`` over the K directions.
 
     ``theta0`` may carry leading batch axes; returns shape ``theta0.shape[:-1]``.
     """
@@ -658,20 +692,23 @@ def _gradient(prob, tape):
 
 
 def cost_and_gradient(prob, theta0):
-    """``J(theta0)`` and ``dJ/d theta0`` (4.28), the exact discrete adjoint of RK4.
+    """
+    ``J(theta0)`` and ``dJ/d theta0`` (4.28), the exact discrete adjoint of RK4.
 
     Returns
     -------
     J : float
     grad : ndarray, shape (N_f,)
         ``sum over directions of xi_theta(0)`` (4.28), from the discrete costate.
+
     """
     J, tape = _forward(prob, np.asarray(theta0, dtype=float))
     return J, _gradient(prob, tape)
 
 
 def energy_profile(prob, theta0, n_directions=None):
-    """``E(x(T), theta_l)`` over the perturbation direction (Figs. 4.3, 4.4).
+    """
+    ``E(x(T), theta_l)`` over the perturbation direction (Figs. 4.3, 4.4).
 
     Returns ``(theta_l, E)`` on ``n_directions`` (default ``K``) equally spaced directions.
     """
@@ -695,7 +732,7 @@ def _fields(prob):
 
 
 def with_horizon(prob, horizon):
-    """A copy of ``prob`` with another horizon ``T``."""
+    """Return a copy of ``prob`` with another horizon ``T``."""
     return Readiness(**{**_fields(prob), 'horizon': horizon})
 
 
@@ -707,6 +744,7 @@ def with_horizon(prob, horizon):
 @dataclass
 class DescentResult:
     """Outcome of :func:`armijo_descent`."""
+
     theta: np.ndarray            #: final headings [rad]
     cost: float                  #: J(theta)
     grad_norm: float             #: |dJ/d theta0| at theta
@@ -719,7 +757,8 @@ class DescentResult:
 
 def armijo_descent(prob, theta0, max_iter=200, gtol=1e-6, xtol=1e-7, sigma=1e-4, shrink=0.5,
                    first_turn=0.05, trial='bb', callback=None):
-    """Steepest descent ``theta^(c+1) = theta^(c) - s^(c) (dJ/d theta0)^T`` (4.33), Armijo steps.
+    """
+    Steepest descent ``theta^(c+1) = theta^(c) - s^(c) (dJ/d theta0)^T`` (4.33), Armijo steps.
 
     The step ``s`` is the largest ``s_try shrink^m`` (``m = 0, 1, ...``) with
     ``J(theta - s grad) <= J(theta) - sigma s |grad|^2`` (the Armijo rule; the
@@ -793,6 +832,7 @@ def armijo_descent(prob, theta0, max_iter=200, gtol=1e-6, xtol=1e-7, sigma=1e-4,
 @dataclass
 class LocalMinimum:
     """One distinct local minimum found by :func:`local_minima`."""
+
     theta: np.ndarray
     cost: float
     starts: list                 #: labels of the starts that ended here
@@ -800,7 +840,7 @@ class LocalMinimum:
 
 
 def _same_minimum(prob, a, b, cost_rtol=1e-4, angle_tol=1e-2):
-    """Same J and the same headings up to a rotation of the follower labels (ring symmetry)."""
+    """Tell whether J and the headings agree up to a rotation of the follower labels (ring)."""
     if abs(a.cost - b.cost) > cost_rtol * max(abs(a.cost), abs(b.cost), 1e-300):
         return False
     da = deviation_from_tangential(prob, a.theta)
@@ -810,7 +850,8 @@ def _same_minimum(prob, a, b, cost_rtol=1e-4, angle_tol=1e-2):
 
 
 def local_minima(prob, restarts, rng, first=None, callback=None, **descent_kw):
-    """Descend from tangential and from ``restarts`` random headings; every distinct minimum.
+    """
+    Descend from tangential and from ``restarts`` random headings; every distinct minimum.
 
     Two ends are the same minimum when their J agree to 1e-4 (relative) and
     their deviations from tangential agree to 0.01 rad up to a rotation of the
@@ -818,9 +859,12 @@ def local_minima(prob, restarts, rng, first=None, callback=None, **descent_kw):
 
     Parameters
     ----------
+    prob : Readiness
+        The problem.
     restarts : int
         Number of random starts (uniform headings on ``[0, 2 pi)``).
     rng : numpy.random.Generator
+        Source of the random starts.
     first : DescentResult, optional
         An already computed descent from the tangential guess.
     callback : callable, optional
@@ -830,6 +874,7 @@ def local_minima(prob, restarts, rng, first=None, callback=None, **descent_kw):
     Returns
     -------
     list of LocalMinimum, sorted by cost.
+
     """
     def run(label, theta):
         cb = callback(label) if callback is not None else None

@@ -1,4 +1,5 @@
-"""``merlin readiness``: optimal initial headings of a ring of car-like followers (Ch. 4).
+"""
+``merlin readiness``: optimal initial headings of a ring of car-like followers (Ch. 4).
 
     merlin readiness                                  # defaults: N_f = 6, R = 1, l = 1, ...
     merlin readiness --followers 12 --horizon 8 --json
@@ -18,10 +19,9 @@ import math
 import os
 import sys
 
-import numpy as np
-
 from merlin_convoy import graph as G
 from merlin_convoy import readiness as R
+import numpy as np
 
 PROG = 'merlin readiness'
 D = R.DEFAULTS

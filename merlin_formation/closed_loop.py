@@ -164,7 +164,7 @@ def follower_config(link, k, d, T, mode=None, leader_timeout=None):
 
 
 def constant_delay(T, ts, hold_time=2.0):
-    """Return a :class:`DelayConfig` holding the delay ``T`` [s] (rounded up to ``N ts``, rule 1)."""
+    """Return a :class:`DelayConfig` of delay ``T`` [s] (rounded up to ``N ts``, rule 1)."""
     return DelayConfig(delay_min=T, delay_max=T, hold_time=hold_time, ts=ts)
 
 
@@ -533,7 +533,12 @@ def with_overrides(link, rho_d=None, alpha_d=None) -> Link:
 
 
 def delay_profile(T, ts, delay_min=None, hold_time=2.0, loss=0.0, seed=0) -> Optional[DelayConfig]:
-    """Constant ``T`` (``delay_min`` None or equal), or uniform ``[delay_min, T]`` held ``hold_time``."""
+    """
+    Return the delay profile: constant ``T`` or uniform ``[delay_min, T]``.
+
+    Constant when ``delay_min`` is None or equal to ``T``; a uniform draw is held
+    ``hold_time``.
+    """
     if (delay_min is None or delay_min == T) and loss == 0.0:
         return constant_delay(T, ts)
     lo = T if delay_min is None else delay_min

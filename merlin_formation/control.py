@@ -223,7 +223,8 @@ class FollowerConfig:
 
 def validate_follower(cfg):
     """Return a list of error strings (empty = valid), each naming value and bound."""
-    errors = finite_errors(cfg, ('rho_d', 'alpha_d', 'delay_max', 'leader_timeout', 'rho_min', 'eps'))
+    errors = finite_errors(cfg, ('rho_d', 'alpha_d', 'delay_max', 'leader_timeout', 'rho_min',
+                                 'eps'))
     if errors:
         return errors
     if cfg.mode not in MODES:

@@ -1,4 +1,5 @@
-"""``delay_buffer``: republish an Odometry topic with piecewise-constant delays.
+"""
+``delay_buffer``: republish an Odometry topic with piecewise-constant delays.
 
 Subscribes ``input`` and publishes ``output`` (remap both), holding each
 message for its own delay: drawn in ``[delay_min, delay_max]``, held for
@@ -27,17 +28,16 @@ those messages, so the result does not depend on scheduling.
 import sys
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from nav_msgs.msg import Odometry
-from rclpy.node import Node
 from geometry_msgs.msg import PointStamped
-from rosgraph_msgs.msg import Clock
-
 from merlin.lockstep import ACK_SUFFIX, next_step_ns, stamp_ns, step_ns
-from merlin.ros_util import (SimTimeCheck, StartupError, declare_table, diag_array, diag_status,
-                             lockstep_qos, node_options, now_sec, run, set_result, stamp_to_sec,
+from merlin.ros_util import (declare_table, diag_array, diag_status, lockstep_qos, node_options,
+                             now_sec, run, set_result, SimTimeCheck, stamp_to_sec, StartupError,
                              updated)
 from merlin_formation import params as P
 from merlin_formation.delay import DelayLine
+from nav_msgs.msg import Odometry
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
 
 
 class DelayBufferNode(Node):

@@ -1,4 +1,5 @@
-"""``follower``: one robot's delay-compensating formation controller.
+"""
+``follower``: one robot's delay-compensating formation controller.
 
 Subscribes ``leader/odom`` (the leader's odometry, possibly delayed) and
 ``odom`` (its own); on every own odometry message it runs
@@ -45,19 +46,18 @@ import math
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from geometry_msgs.msg import TwistStamped
-from nav_msgs.msg import Odometry
 from geometry_msgs.msg import PointStamped
-from rclpy.clock import Clock, ClockType
-from rclpy.node import Node
-
-from merlin.lockstep import ACK_SUFFIX, WATCHDOG, AckedInput, DirectInput, StepGate, stamp_ns
-from merlin.ros_util import (DiagReport, StartupError, declare_table, fill_cmd, lockstep_qos,
-                             node_options, now_sec, odom_to_state, run, set_result, updated)
+from geometry_msgs.msg import TwistStamped
+from merlin.lockstep import ACK_SUFFIX, AckedInput, DirectInput, stamp_ns, StepGate, WATCHDOG
+from merlin.ros_util import (declare_table, DiagReport, fill_cmd, lockstep_qos, node_options,
+                             now_sec, odom_to_state, run, set_result, StartupError, updated)
 from merlin_formation import params as P
 from merlin_formation.control import Follower
-from merlin_formation.monitoring import (VALUE_NAMES, Every, desired_position, frame_prefix,
+from merlin_formation.monitoring import (desired_position, Every, frame_prefix, VALUE_NAMES,
                                          values_vector)
+from nav_msgs.msg import Odometry
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
 
 WHY = {'no_own_state': 'no own odometry yet', 'no_leader': 'no leader data yet',
        'stale': 'leader data too old', 'no_history': 'own state at the leader stamp not stored',
@@ -65,7 +65,8 @@ WHY = {'no_own_state': 'no own odometry yet', 'no_leader': 'no leader data yet',
 
 
 def configure(values):
-    """Pure check of the follower parameters: ``(cfg, warnings)`` or ``ValueError``.
+    """
+    Pure check of the follower parameters: ``(cfg, warnings)`` or ``ValueError``.
 
     Refuses gains outside the stability region (3.15)/(3.23) for
     ``delay_max`` with a message that names the bound.

@@ -152,10 +152,12 @@ def check_gain(name, k, d, T):
     kn = f'k_{name}'
     if not -1.0 < d < 1.0:
         return GainCheck(name, k, d, T, False, -math.inf, False, complex('nan'),
-                         f'{dn} = {d} is outside the stability region: need -1 < {dn} < 1 (Eq. 3.23)')
+                         f'{dn} = {d} is outside the stability region: '
+                         f'need -1 < {dn} < 1 (Eq. 3.23)')
     if k <= 0.0:
         return GainCheck(name, k, d, T, False, k, False, complex('nan'),
-                         f'{kn} = {k} is outside the stability region: need {kn} > 0 (Thm 3.1/3.2)')
+                         f'{kn} = {k} is outside the stability region: '
+                         f'need {kn} > 0 (Thm 3.1/3.2)')
     bound = kt_bound(d)
     if T == 0.0:
         root = complex(-k / (1.0 - d), 0.0)

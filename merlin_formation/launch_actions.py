@@ -10,7 +10,7 @@ def scenario_actions(name_or_path, summary_file=None):
     actions = []
     for spec in S.node_specs(scn, summary_file=summary_file):
         params = [str(scn.path), dict(spec.parameters)]
-        if spec.executable != 'sim':
+        if spec.sim_time and spec.executable != 'sim':   # lockstep nodes read stamps
             params.append({'use_sim_time': True})
         actions.append(Node(package='merlin', executable=spec.executable, name=spec.name,
                             namespace=spec.namespace or None, parameters=params,

@@ -1,4 +1,5 @@
-"""``leader``: a virtual leader driving a predefined path through ``cmd_vel``.
+"""
+``leader``: a virtual leader driving a predefined path through ``cmd_vel``.
 
 On every own ``odom`` message it publishes the path's ``(v_L, beta_L)`` at
 that stamp as ``cmd_vel`` (TwistStamped, angular.z = v tan(beta)/l):
@@ -10,13 +11,12 @@ clamped to (3.5), and stops when the teleop commands go stale.
     ros2 run merlin leader --ros-args --params-file config/v_formation.yaml -r __ns:=/merlin1
 """
 from geometry_msgs.msg import TwistStamped
-from nav_msgs.msg import Odometry
-from rclpy.node import Node
-
-from merlin.ros_util import (SimTimeCheck, StartupError, declare_table, fill_cmd, node_options,
-                             now_sec, run, set_result, stamp_to_sec, updated)
+from merlin.ros_util import (declare_table, fill_cmd, node_options, now_sec, run, set_result,
+                             SimTimeCheck, stamp_to_sec, StartupError, updated)
 from merlin_formation import params as P
 from merlin_formation.model import saturate, steering_from_yaw_rate, yaw_rate
+from nav_msgs.msg import Odometry
+from rclpy.node import Node
 
 
 class LeaderNode(Node):

@@ -1,4 +1,5 @@
-"""``monitor``: a live table of every follower's formation errors and delay.
+"""
+``monitor``: a live table of every follower's formation errors and delay.
 
 Watches ``/<robot>/odom`` of every robot and ``/<follower>/formation``.
 The formation errors in the table are the *true* ones, (3.1) between the
@@ -16,17 +17,16 @@ import os
 import sys
 
 from diagnostic_msgs.msg import DiagnosticArray
-from nav_msgs.msg import Odometry
-from rclpy.node import Node
-from std_msgs.msg import Header
-
 from merlin.lockstep import OBSERVED_TOPIC, ObserverProgress, stamp_ns
-from merlin.ros_util import (SimTimeCheck, StartupError, declare_table, diag_values, node_options,
-                             odom_to_state, refuse_live_changes, run, stamp_to_sec)
+from merlin.ros_util import (declare_table, diag_values, node_options, odom_to_state,
+                             refuse_live_changes, run, SimTimeCheck, stamp_to_sec, StartupError)
 from merlin_formation import params as P
 from merlin_formation.history import StateHistory
 from merlin_formation.model import formation_outputs
 from merlin_formation.summary import format_table, summarize
+from nav_msgs.msg import Odometry
+from rclpy.node import Node
+from std_msgs.msg import Header
 
 
 def parse_links(robots, links):
@@ -111,7 +111,8 @@ class MonitorNode(Node):
         self.check_final()
 
     def check_final(self):
-        """Write the summary once every robot's odometry and every follower's formation
+        """
+        Write the summary once every robot's odometry and every follower's formation
         report of the last step are in (the runner waits for this file)."""
         end = self.duration - 1e-9
         # a follower silent for 2 s of sim time at the end (stopped, or dropped from the

@@ -1,4 +1,5 @@
-"""Pure helpers of the follower's monitoring outputs (numeric values, markers, frames).
+"""
+Pure helpers of the follower's monitoring outputs (numeric values, markers, frames).
 
 No rclpy here: the follower node fills standard messages from these plain
 numbers (``std_msgs/Float64MultiArray``, ``visualization_msgs/MarkerArray``,
@@ -28,7 +29,8 @@ VALUE_NAMES = tuple(name for name, _, _ in VALUE_FIELDS)
 
 
 def values_vector(cmd, rho_d, alpha_d):
-    """``formation/values`` data of one control step, in :data:`VALUE_FIELDS` order.
+    """
+    ``formation/values`` data of one control step, in :data:`VALUE_FIELDS` order.
 
     Parameters
     ----------
@@ -44,7 +46,8 @@ def values_vector(cmd, rho_d, alpha_d):
 
 
 def desired_position(leader, theta_f, rho_d, alpha_d):
-    """Where the follower would have ``rho = rho_d``, ``alpha = alpha_d`` (Eq. (3.1) inverted).
+    """
+    Where the follower would have ``rho = rho_d``, ``alpha = alpha_d`` (Eq. (3.1) inverted).
 
     With heading ``theta_f`` [rad] the leader is seen at bearing ``alpha``, so
     ``x_L - x_F = rho cos(theta_F + alpha)``, ``y_L - y_F = rho sin(theta_F + alpha)``.

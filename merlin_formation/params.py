@@ -1,4 +1,5 @@
-"""Parameter tables and pure validators for the formation nodes.
+"""
+Parameter tables and pure validators for the formation nodes.
 
 Each node declares exactly the parameters listed here (with description,
 unit and range), and turns their values into a validated library object
@@ -6,14 +7,14 @@ with the converter below.  The scenario runner uses the same converters on
 the YAML file, so a bad value is refused with the same message before any
 process starts, and the defaults live in one place.
 """
-import math
 from dataclasses import dataclass
+import math
 from typing import Any, Optional, Tuple
 
-from merlin_formation.control import MODES, FollowerConfig, Gains
+from merlin_formation.control import FollowerConfig, Gains, MODES
 from merlin_formation.delay import DelayConfig
 from merlin_formation.model import Limits
-from merlin_formation.paths import PATHS, LeaderPath
+from merlin_formation.paths import LeaderPath, PATHS
 
 
 @dataclass(frozen=True)
@@ -116,7 +117,7 @@ SIM = LIMITS + (
     Param('cmd_timeout', 0.5, 'a robot whose command is older than this stops', 's',
           0.0, 60.0),
     Param('lockstep', True, 'advance only when every robot has answered the last odometry'),
-    Param('lockstep_timeout', 2.0, 'wall time to wait for every answer of a step; then the sim '
+    Param('lockstep_timeout', 10.0, 'wall time to wait for every answer of a step; then the sim '
           'names the silent controller and exits with code 3', 's', 0.0, 60.0),
     Param('lockstep_drop_after', 0, 'drop a robot from the lockstep after this many timeouts '
           'in a row and log it (0 = every timeout is an error)', None, 0, 1000000),
@@ -238,7 +239,8 @@ def certified_text(cfg):
 
 
 def gain_errors(cfg):
-    """Thm 3.1/3.2 checks of a follower's gains for its ``delay_max``.
+    """
+    Thm 3.1/3.2 checks of a follower's gains for its ``delay_max``.
 
     Returns ``(errors, warnings, checks)``: errors name the value and the
     bound of Eq. (3.15)/(3.23); warnings flag stable but oscillatory gains.

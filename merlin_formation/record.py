@@ -85,7 +85,7 @@ def read_formation(path, followers, keys=('leader_stamp', 'delay')):
 
 
 def formation_series(odom, links):
-    """Compute the true ``(t, rho, alpha)`` per follower from odometry at equal stamps, Eq. (3.1)."""
+    """Compute the true ``(t, rho, alpha)`` per follower from odometry at equal stamps (3.1)."""
     out = {}
     for lead, fol in links:
         lt = {round(row[0], 6): row for row in odom[lead]}

@@ -66,7 +66,8 @@ class Recorder(Node):
         self.observed_pub = self.create_publisher(Header, OBSERVED_TOPIC, 50)
         for topic, mtype, name in topics:
             self.bag.add(topic, name)
-            self.create_subscription(mtype, topic, lambda raw, topic=topic: self.on_raw(topic, raw),
+            self.create_subscription(mtype, topic,
+                                     lambda raw, topic=topic: self.on_raw(topic, raw),
                                      qos, raw=True)
         # /clock also deserialized, for progress
         self.create_subscription(Clock, '/clock', self.on_clock, qos)

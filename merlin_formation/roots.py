@@ -108,14 +108,15 @@ def lambertw(z, k=0, tol=1e-8):
         return z if k == 0 else complex(-math.inf, 0.0)
     if z == 1 and k == 0:
         return complex(_OMEGA, 0.0)
-    if k in (0, -1) and z.imag == 0.0 and abs(math.e * z.real + 1.0) <= 2.0 * sys.float_info.epsilon:
+    if (k in (0, -1) and z.imag == 0.0
+            and abs(math.e * z.real + 1.0) <= 2.0 * sys.float_info.epsilon):
         return complex(-1.0, 0.0)                   # branch point: W_0 = W_-1 = -1
     if k == 0:
         if abs(z + _EXPN1) < 0.3:
             # 2 (e z + 1) by parts: Python's complex + float would turn Im = -0.0 into +0.0
             # and put z just below the branch cut on the upper side (scipy keeps the sign)
             p = cmath.sqrt(complex(2.0 * (math.e * z.real + 1.0), 2.0 * math.e * z.imag))
-            w = -1.0 + p - p * p / 3.0              # series around the branch point (4.22 of Corless)
+            w = -1.0 + p - p * p / 3.0              # branch-point series (4.22 of Corless)
         elif -1.0 < z.real < 1.5 and abs(z.imag) < 1.0 and -2.5 * abs(z.imag) - 0.2 < z.real:
             w = (z * ((12.85106382978723404255 * z + 12.34042553191489361902) * z + 1.0)
                  / ((32.53191489361702127660 * z + 14.34042553191489361702) * z + 1.0))

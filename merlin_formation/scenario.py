@@ -1,4 +1,5 @@
-"""Scenario files: one YAML that is both a ROS 2 params file and a scenario.
+"""
+Scenario files: one YAML that is both a ROS 2 params file and a scenario.
 
 A scenario file is an ordinary ``--params-file`` for every node (keys like
 ``/**/follower`` or ``/merlin2/follower`` with ``ros__parameters``) plus a
@@ -11,20 +12,19 @@ settled.  From it this module derives, without ROS or ``launch``:
 * the node list (:func:`node_specs`), used by the ``scenario`` runner and by
   ``launch/scenario.launch.py`` alike.
 """
+from dataclasses import dataclass, field
 import fnmatch
 import os
-import sys
-from dataclasses import dataclass, field
 from pathlib import Path
+import sys
 from typing import Dict, List, Optional, Tuple
-
-import yaml
 
 from merlin_formation import params as P
 from merlin_formation.control import FollowerConfig
 from merlin_formation.delay import DelayConfig
 from merlin_formation.model import Limits
 from merlin_formation.paths import LeaderPath
+import yaml
 
 META = 'merlin_scenario'
 
@@ -240,7 +240,8 @@ def _unknown(fname, where, key, known):
 
 
 def check_keys(doc, fname, robots):
-    """Refuse keys that no node of the scenario declares, with a "did you mean" hint.
+    """
+    Refuse keys that no node of the scenario declares, with a "did you mean" hint.
 
     A section for a known node (``/**/follower``, ``/merlin2/delay_buffer``,
     ...) may only set that node's parameters (:data:`NODE_TABLES`, rcl's
@@ -309,7 +310,8 @@ class NodeSpec:
     sim_time: bool = True                # run on /clock (use_sim_time)
 
     def ros_args(self, params_file, use_sim_time=True):
-        """Arguments, then ``--ros-args ...``; the simulator itself never uses sim time.
+        """
+        Arguments, then ``--ros-args ...``; the simulator itself never uses sim time.
 
         A ``compose`` spec holds its node specs in ``arguments``; its
         arguments are ``--node EXECUTABLE ARGS...`` for each of them.
@@ -345,7 +347,8 @@ def _param_text(v):
 
 def node_specs(scn, summary_file=None, sim_overrides=(), extra_subscribers=0,
                group_buffers=0, lockstep=True, compose=0, observers=()):
-    """Every node of the scenario, each to run in its own process.
+    """
+    Every node of the scenario, each to run in its own process.
 
     With ``group_buffers = n > 0`` the delay buffers share processes, up to
     ``n`` per process (one node per link, ``delay_buffer --link
@@ -416,7 +419,8 @@ def node_specs(scn, summary_file=None, sim_overrides=(), extra_subscribers=0,
 
 
 def robot_specs(ns, leader, delay=True):
-    """The nodes of one real robot (``launch/robot.launch.py``), without ``launch``.
+    """
+    The nodes of one real robot (``launch/robot.launch.py``), without ``launch``.
 
     ``bridge`` (the robot's odometry and commands, docs/bridge.md), the
     ``follower`` of ``leader`` and, with ``delay``, a ``delay_buffer`` on the
@@ -448,7 +452,8 @@ def robot_specs(ns, leader, delay=True):
 
 
 def composed(specs, n):
-    """The specs as ``merlin compose`` processes: the station, then ``n`` for the rest.
+    """
+    The specs as ``merlin compose`` processes: the station, then ``n`` for the rest.
 
     A link's delay buffer and follower stay in the same process.
     """

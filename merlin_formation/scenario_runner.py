@@ -1,4 +1,5 @@
-"""``scenario``: run a whole formation scenario, every node in its own process.
+"""
+``scenario``: run a whole formation scenario, every node in its own process.
 
     merlin scenario v_formation            # venv (ros2 run merlin scenario v_formation on ROS)
     merlin scenario --list
@@ -17,11 +18,11 @@ rad).
 import argparse
 import json
 import os
+from pathlib import Path
 import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 from merlin_formation import scenario as S
 from merlin_formation.params import gain_errors
@@ -49,7 +50,7 @@ def parse_args(argv):
                          'more (N = 1 without a value); default: one process per node')
     ap.add_argument('--lockstep-timeout', type=float, metavar='S',
                     help="the sim's lockstep_timeout [s wall]: a controller silent this long "
-                         'fails the run, naming it and the step (default: the file, else 2)')
+                         'fails the run, naming it and the step (default: the file, else 10)')
     ap.add_argument('--offline', action='store_true',
                     help='run the offline simulator instead of ROS nodes')
     ap.add_argument('--no-record', action='store_true', help='do not write the MCAP bag')
@@ -151,7 +152,8 @@ class Processes:
         return '\n'.join(text.splitlines()[-n:])
 
     def failure(self, label, code):
-        """What to say when process ``label`` died: its log tail, and the tails of the
+        """
+        What to say when process ``label`` died: its log tail, and the tails of the
         nodes that tail names (the sim names the controller that did not answer, a
         parked controller names the source it waits for)."""
         text = f'process {label} exited with code {code}:\n' + self.tail(label)
@@ -202,7 +204,8 @@ FASTDDS_PROFILE = '''<?xml version="1.0" encoding="UTF-8"?>
 
 
 def dds_environment(out, processes):
-    """Give every process a Fast DDS profile that discovers ``processes`` peers on localhost.
+    """
+    Give every process a Fast DDS profile that discovers ``processes`` peers on localhost.
 
     Left alone when the user chose another RMW or their own profile.
     """

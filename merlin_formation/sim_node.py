@@ -1,4 +1,5 @@
-"""``sim``: the built-in simulator for running the real nodes without robots.
+"""
+``sim``: the built-in simulator for running the real nodes without robots.
 
 Simulates every robot named in ``robots`` with the car-like kinematics
 (2.20) under the limits (3.5): consumes ``/<robot>/cmd_vel``
@@ -23,19 +24,18 @@ import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import TwistStamped
+from merlin.lockstep import (AnswerTracker, OBSERVED_TOPIC, ObserverWindow, stamp_ns, step_ns,
+                             WATCHDOG)
+from merlin.ros_util import (declare, declare_table, diag_array, diag_status, node_options,
+                             NodeExit, refuse_live_changes, run, sec_to_stamp, stamp_to_sec,
+                             StartupError, state_to_odom)
+from merlin_formation import params as P
+from merlin_formation.model import saturate, State, steering_from_yaw_rate, step
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Header
-
-from merlin.lockstep import (OBSERVED_TOPIC, WATCHDOG, AnswerTracker, ObserverWindow, stamp_ns,
-                             step_ns)
-from merlin.ros_util import (NodeExit, StartupError, declare, declare_table, diag_array,
-                             diag_status, node_options, refuse_live_changes, run, sec_to_stamp,
-                             stamp_to_sec, state_to_odom)
-from merlin_formation import params as P
-from merlin_formation.model import State, saturate, steering_from_yaw_rate, step
 
 
 class Robot:
@@ -119,7 +119,8 @@ class SimNode(Node):
         names = [r.name for r in self.robots]
         self.get_logger().info(
             f'{len(self.robots)} robots {names}, ts {self.ts} s, '
-            + (f'lockstep, rate {"max" if self.rate == 0 else self.rate}x' if self.lockstep
+            + (f'lockstep, rate {"as fast as possible" if self.rate == 0 else f"{self.rate}x"}'
+               if self.lockstep
                else f'free-running at {self.rate}x'))
 
     # -- commands ------------------------------------------------------------
@@ -290,7 +291,7 @@ class SimNode(Node):
             values = dict(self.counts, **self.answers.counts, t=self.t,
                           real_time_factor=self.t / wall if wall else 0.0)
             self.diag_pub.publish(diag_array(self.t, [diag_status(
-                'sim', DiagnosticStatus.OK, 'running', values)]))
+                self.get_fully_qualified_name(), DiagnosticStatus.OK, 'running', values)]))
         if self.finished():
             self.get_logger().info(f'duration {self.duration} s reached after '
                                    f'{time.monotonic() - self.wall0:.1f} s wall time')

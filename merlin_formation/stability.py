@@ -155,7 +155,8 @@ def phi_curve(d, b_max=4.0 * math.pi, a_range=(-6.0, 1.0), n_b=400, n_a=500):
         col = F[:, j]
         for i in np.nonzero(np.signbit(col[:-1]) != np.signbit(col[1:]))[0]:
             ai = optimize.brentq(f29, a[i], a[i + 1], args=(bj,), xtol=1e-13)
-            ks.append(d * ai + math.exp(ai) * (bj * math.sin(bj) - ai * math.cos(bj)))  # Eq. (3.28)
+            # Eq. (3.28)
+            ks.append(d * ai + math.exp(ai) * (bj * math.sin(bj) - ai * math.cos(bj)))
             as_.append(ai)
             bs.append(bj)
     return np.array(ks), np.array(as_), np.array(bs)
@@ -395,7 +396,8 @@ def root_count_chart(kT, d, sigma=0.0, step=0.1):
             inc = np.angle(G[:, 1:] / G[:, :-1])
         total = inc.sum(axis=1) / np.pi
         n = np.rint(total)
-        bad = (np.abs(inc).max(axis=1) > np.pi / 2) | (np.abs(total - n) > 0.05) | ~np.isfinite(total)
+        bad = ((np.abs(inc).max(axis=1) > np.pi / 2) | (np.abs(total - n) > 0.05)
+               | ~np.isfinite(total))
         counts[i] = n.astype(int)
         for j in np.nonzero(bad)[0]:
             try:
@@ -526,22 +528,27 @@ def optimal_k(d, T=1.0):
 
 
 def optimal_p(T):
-    """Thm 3.4: ``k = e^-1/T``, ``lambda0 = -1/T`` (from :func:`merlin_formation.gains.optimal_p`)."""
+    """Thm 3.4: ``k = e^-1/T``, ``lambda0 = -1/T`` (:func:`merlin_formation.gains.optimal_p`)."""
     return gains.optimal_p(T)
 
 
 def optimal_pd(T):
-    """Thm 3.5: ``k = 4 e^-2/T``, ``d = -e^-2``, ``lambda0 = -2/T`` (:func:`merlin_formation.gains.optimal_pd`)."""
+    """
+    Thm 3.5: ``k = 4 e^-2/T``, ``d = -e^-2``, ``lambda0 = -2/T``.
+
+    From :func:`merlin_formation.gains.optimal_pd`.
+    """
     return gains.optimal_pd(T)
 
 
 def rightmost_curve(kT, d):
-    """``a~(kT, d)``: real part of the rightmost root of (3.22) over ``kT`` (Fig. 3.10, Thm 3.3)."""
+    """``a~(kT, d)``: real part of (3.22)'s rightmost root over ``kT`` (Fig. 3.10, Thm 3.3)."""
     d = _check_d(d)
     kT = np.asarray(kT, float)
     if not np.all(np.isfinite(kT)):
         raise ValueError('kT must be finite')
-    return np.array([_rightmost_normalized(float(x), d)[0].real for x in kT.ravel()]).reshape(kT.shape)
+    return np.array([_rightmost_normalized(float(x), d)[0].real
+                     for x in kT.ravel()]).reshape(kT.shape)
 
 
 # --------------------------------------------------------------------------
@@ -549,7 +556,7 @@ def rightmost_curve(kT, d):
 # --------------------------------------------------------------------------
 
 def _simpson_matrix(m):
-    """``W`` with ``(f @ W)[j] = int_0^{t_j} f`` (cumulative Simpson on ``m+1`` points, unit step)."""
+    """``W`` with ``(f @ W)[j] = int_0^{t_j} f`` (cumulative Simpson, ``m+1`` points, step 1)."""
     return cumulative_simpson(np.eye(m + 1), dx=1.0, axis=0, initial=0.0).T
 
 
@@ -630,7 +637,7 @@ def internal_coefficients(v_leader, beta_leader, rho_d, alpha_d, wheelbase):
     beta = check_finite('beta_leader', beta_leader)
     rho_d = check_finite('rho_d', rho_d)
     alpha_d = check_finite('alpha_d', alpha_d)
-    l = check_finite('wheelbase', wheelbase)
+    ell = check_finite('wheelbase', wheelbase)
     if v == 0.0:
         raise ValueError('v_leader must be != 0 (M != 0 in Eq. 3.41)')
     if not abs(beta) < math.pi / 2:
@@ -639,10 +646,10 @@ def internal_coefficients(v_leader, beta_leader, rho_d, alpha_d, wheelbase):
         raise ValueError(f'rho_d must be > 0 m, got {rho_d}')
     if not abs(alpha_d) < math.pi / 2:
         raise ValueError(f'alpha_d must satisfy |alpha_d| < pi/2 (Section 3.3.2), got {alpha_d}')
-    if l <= 0.0:
-        raise ValueError(f'wheelbase must be > 0 m, got {l}')
+    if ell <= 0.0:
+        raise ValueError(f'wheelbase must be > 0 m, got {ell}')
     M = v / (rho_d * math.cos(alpha_d))      # Eq. (3.41) [1/s]
-    N = v * math.tan(beta) / l               # Eq. (3.41) [1/s]
+    N = v * math.tan(beta) / ell               # Eq. (3.41) [1/s]
     return M, N
 
 
@@ -654,10 +661,10 @@ def leader_steering_bound(rho_d, alpha_d, wheelbase):
     """
     rho_d = check_finite('rho_d', rho_d)
     alpha_d = check_finite('alpha_d', alpha_d)
-    l = check_finite('wheelbase', wheelbase)
-    if rho_d <= 0.0 or l <= 0.0:
+    ell = check_finite('wheelbase', wheelbase)
+    if rho_d <= 0.0 or ell <= 0.0:
         raise ValueError('rho_d and wheelbase must be > 0 m')
-    return math.atan(l / (rho_d * abs(math.cos(alpha_d))))
+    return math.atan(ell / (rho_d * abs(math.cos(alpha_d))))
 
 
 @dataclass(frozen=True)
@@ -799,7 +806,8 @@ def attraction_delay_normalized(nu, n_initial=24, m=12, tol=0.05, rounds=4, poin
     hi = np.pi / (2.0 * Mh)
     frac = np.arange(1, points + 1) / (points + 1.0)
     for r in range(rounds):
-        Ts = lo[:, None] + (hi - lo)[:, None] * (frac if r else np.append(frac[1:], 1.0 - 1e-9))[None, :]
+        Ts = (lo[:, None]
+              + (hi - lo)[:, None] * (frac if r else np.append(frac[1:], 1.0 - 1e-9))[None, :])
         ok = _attracted(np.repeat(nu[:, None], Ts.shape[1], axis=1), Ts, n_initial, m, tol,
                         horizon / Mh[:, None])
         first_bad = np.where(ok.all(axis=1), Ts.shape[1], np.argmin(ok, axis=1))

@@ -27,6 +27,7 @@ from merlin_formation import stability as S
 
 PROG = 'merlin tune'
 
+
 class UsageError(Exception):
     """Bad command-line input; the message names the option and the bound."""
 
@@ -84,7 +85,7 @@ def build_parser():
                     "alpha_d = pi/4), 'straight' (alpha_d = 0) or a scenario file (its first "
                     'link); --rho-d/--alpha-d override (default circle)')
     cl.add_argument('--ts', type=float, metavar='TS',
-                    help='sampling period Ts [s], 0.001 <= Ts <= 1 (default: the scenario\'s, 0.1)')
+                    help="sampling period Ts [s], 0.001 <= Ts <= 1 (default: the scenario's, 0.1)")
     cl.add_argument('--delay-min', type=float, metavar='S',
                     help='delay profile: delays drawn uniformly in [S, --delay] and held '
                     '--hold-time (default: the constant --delay)')
@@ -282,7 +283,7 @@ def _closed_loop_lines(r):
     out = [f"Closed-loop decay, k = {r['k']:.6g} 1/s, d = {r['d']:.6g} ({src}), "
            f"delay bound T = {r['delay']:g} s"]
     if r['model'] == 'linear':
-        out.append(f"  model: (3.20) integrated directly (method of steps), e = "
+        out.append(f'  model: (3.20) integrated directly (method of steps), e = '
                    f"{r['initial_error']:g} on [-T, 0]")
     else:
         p = r['delay_profile']
@@ -293,7 +294,7 @@ def _closed_loop_lines(r):
         out.append(f"  formation: {r['path']}, rho_d {r['rho_d']:g} m, alpha_d "
                    f"{r['alpha_d']:.6g} rad, Ts {r['ts']:g} s, delay {prof}, initial error "
                    f"{r['initial_error']:g} m in rho")
-    out.append(f"  linear (3.20): rightmost root {z.real:.6g}{z.imag:+.6g}j 1/s -> decay "
+    out.append(f'  linear (3.20): rightmost root {z.real:.6g}{z.imag:+.6g}j 1/s -> decay '
                f"{r['decay_linear']:.6g} 1/s")
     f = r['fit']
     out.append(f"  measured: {_rate(r['decay_closed_loop'])} (slope of log|e_rho| over "
@@ -328,7 +329,7 @@ def _optimize_lines(r):
            _opt_line('Thm 3.4', r['thm_3_4'])]
     if r['speedup_over_thm_3_5'] is not None:
         out.append(f"  the optimum decays {r['speedup_over_thm_3_5']:.3g} times as fast as "
-                   "the Thm 3.5 gains in the formation")
+                   'the Thm 3.5 gains in the formation')
     out.append('  optimum at smaller delays: ' + ', '.join(
         f"{s['effective_delay']:g} s: {_rate(s['decay_closed_loop'])}"
         for s in r['optimum_at_smaller_delays']))
@@ -355,7 +356,7 @@ def _gain_lines(r):
     elif r['margin'] is not None:
         lines.append(f"  {'stable' if r['stable'] else 'NOT stable'}, margin {r['margin']:.1%} "
                      f"(k < {r['k_max']:.6g} 1/s at this delay; delay < {r['delay_max']:.6g} s "
-                     f"at this k)")
+                     f'at this k)')
     else:
         lines.append('  NOT stable: |d| >= 1')
     note = '' if r['supremum_attained'] else ' (supremum of the neutral chain ln|d|/T)'
@@ -367,7 +368,8 @@ def _gain_lines(r):
                      f"{'oscillatory' if r['oscillatory'] else 'not oscillatory'}")
     v = r['verification']
     if v is not None:
-        lines.append(f"  {'verified' if v['ok'] else 'NOT verified'}: residual {v['residual']:.1e}, "
+        lines.append(f"  {'verified' if v['ok'] else 'NOT verified'}: "
+                     f"residual {v['residual']:.1e}, "
                      f"{v['roots_right_of_supremum']} roots "
                      f"right of Re s = {z.real + v['line_offset']:.6g} (argument principle)")
     if 'warning' in r:
@@ -386,7 +388,7 @@ def format_text(rep):
         out = [f'Gains for delays up to T = {T:g} s']
         out.append(f"P-type (Thm 3.4): k = e^-1/T, lambda0 = -1/T = {rep['p']['lambda0']:.6g} 1/s")
         out += _gain_lines(rep['p'])
-        out.append(f"PD-type (Thm 3.5): k = 4e^-2/T, d = -e^-2, lambda0 = -2/T = "
+        out.append(f'PD-type (Thm 3.5): k = 4e^-2/T, d = -e^-2, lambda0 = -2/T = '
                    f"{rep['pd']['lambda0']:.6g} 1/s")
         out += _gain_lines(rep['pd'])
         out.append('Recommended: the PD gains (for the linear loop (3.20) twice the decay rate '
@@ -403,7 +405,8 @@ def format_text(rep):
         return '\n'.join(out)
     out = [f"Internal dynamics (3.41), x = e3 - alpha_d, T = {rep['delay']:g} s",
            f"  M = {rep['M']:.6g} 1/s, N = {rep['N']:.6g} 1/s: {rep['case']}",
-           f"  leader steering bound |beta_L| < {rep['steering_bound']:.6g} rad (remark (a), 3.3.2): "
+           f"  leader steering bound |beta_L| < {rep['steering_bound']:.6g} rad "
+           '(remark (a), 3.3.2): '
            f"{'ok' if rep['steering_ok'] else 'VIOLATED'}"]
     if rep['C'] is not None:
         out.append(f"  C = sgn(M) T sqrt(M^2 - N^2) = {rep['C']:.6g} (3.42)")
@@ -415,7 +418,8 @@ def format_text(rep):
         out.append('  no equilibrium: the follower heading drifts (|M| < |N|)')
     if rep['T_a'] is not None:
         out.append(f"  local stability for T < {rep['T_local']:.6g} s (Thm 3.6); every constant "
-                   f"initial function converges for T <= {rep['T_a']:.4g} s (numerical T_a, Fig. 3.11)")
+                   f"initial function converges for T <= {rep['T_a']:.4g} s "
+                   '(numerical T_a, Fig. 3.11)')
     out.append(f"  at T = {rep['delay']:g} s: {'stable' if rep['stable'] else 'NOT stable'}"
                + (', globally attracting' if rep['globally_attracting'] else ''))
     return '\n'.join(out)
@@ -461,7 +465,8 @@ def _validate(ns):
         return 'internal', vals, T
     used = [n for n in internal_opts if getattr(ns, n) is not None]
     if used:
-        also = ' (or --closed-loop / --optimize closed-loop)' if used[0] in ('rho_d', 'alpha_d') else ''
+        also = (' (or --closed-loop / --optimize closed-loop)'
+                if used[0] in ('rho_d', 'alpha_d') else '')
         raise UsageError(f'{_opt(used[0])} needs --internal{also}')
     if ns.k is None:
         if ns.d is not None:
@@ -507,7 +512,7 @@ def _validate_closed_loop(ns, T):
     elif ns.grid != _CL_DEFAULTS['grid']:
         raise UsageError('--grid needs --optimize closed-loop')
     if T > 10.0:
-        raise UsageError(f'--delay must be <= 10 s with {what} (the follower\'s delay_max '
+        raise UsageError(f"--delay must be <= 10 s with {what} (the follower's delay_max "
                          f'range), got {T}')
     if ns.k is None:
         if ns.d is not None:
@@ -546,7 +551,8 @@ def _validate_closed_loop(ns, T):
     if ns.ts is not None and not 0.001 <= _finite('--ts', ns.ts) <= 1.0:
         raise UsageError(f'--ts must satisfy 0.001 <= Ts <= 1 s, got {ns.ts}')
     if ns.delay_min is not None and not 0.0 <= _finite('--delay-min', ns.delay_min) <= T:
-        raise UsageError(f'--delay-min must satisfy 0 <= S <= --delay = {T:g} s, got {ns.delay_min}')
+        raise UsageError(f'--delay-min must satisfy 0 <= S <= --delay = {T:g} s, '
+                         f'got {ns.delay_min}')
     if not 0.0 < _finite('--hold-time', ns.hold_time) <= 1e6:
         raise UsageError(f'--hold-time must satisfy 0 < H <= 1e6 s, got {ns.hold_time}')
     if not 0.0 <= _finite('--loss', ns.loss) < 1.0:

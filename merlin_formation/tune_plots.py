@@ -18,7 +18,7 @@ from merlin_formation import stability as S  # noqa: E402
 import numpy as np  # noqa: E402
 
 _E2 = math.exp(-2.0)
-_STAR = dict(marker='*', color='red', ms=14, mec='k', zorder=5, ls='none')
+_STAR = {'marker': '*', 'color': 'red', 'ms': 14, 'mec': 'k', 'zorder': 5, 'ls': 'none'}
 
 
 def _save(fig, path):
@@ -71,7 +71,8 @@ def plot_pd_chart(path, kT, d, n=160):
     fig.colorbar(cs, ax=ax, label='roots with Re s > 0')
     for m in range(3):
         b = np.linspace(m * math.pi, (m + 1) * math.pi, 300)[1:-1]
-        ax.plot(np.cos(b), b * np.sin(b), color='w', lw=1.2, ls='-' if m == 0 else '--')  # Eq. (3.25)
+        ax.plot(np.cos(b), b * np.sin(b), color='w', lw=1.2,
+                ls='-' if m == 0 else '--')  # Eq. (3.25)
     ax.plot([d], [kT], **_STAR, label=f'chosen: d = {d:.4g}, kT = {kT:.4g}')
     ax.set_xlim(-1, 1)
     ax.set_ylim(0, 4)

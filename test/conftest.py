@@ -12,4 +12,5 @@ _index = int(_worker[2:]) if _worker[2:].isdigit() else 0
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 os.environ['ROS_DOMAIN_ID'] = str(int(os.environ.get('MERLIN_TEST_DOMAIN_BASE', '10')) + _index)
 os.environ.setdefault('HOME', tempfile.gettempdir())
-os.environ.setdefault('ROS_LOG_DIR', os.path.join(tempfile.gettempdir(), f'merlin-ros-log-{_worker}'))
+os.environ.setdefault('ROS_LOG_DIR',
+                      os.path.join(tempfile.gettempdir(), f'merlin-ros-log-{_worker}'))

@@ -65,3 +65,29 @@ def spin_until(node, cond, timeout=20.0, step=0.02):
             return True
         node.executor_.spin_once(timeout_sec=step)
     raise AssertionError(f'condition not met within {timeout} s')
+
+
+def children(pid):
+    """``{pid: cmdline}`` of the direct children of ``pid`` (Linux ``/proc``)."""
+    out = {}
+    for d in os.listdir('/proc'):
+        if not d.isdigit():
+            continue
+        try:
+            with open(f'/proc/{d}/stat') as f:
+                ppid = int(f.read().rsplit(')', 1)[1].split()[1])
+            if ppid == pid:
+                with open(f'/proc/{d}/cmdline', 'rb') as f:
+                    out[int(d)] = f.read().replace(b'\0', b' ').decode()
+        except (OSError, IndexError, ValueError):
+            continue
+    return out
+
+
+def alive(pid):
+    """``pid`` exists and is not a zombie."""
+    try:
+        with open(f'/proc/{pid}/stat') as f:
+            return f.read().rsplit(')', 1)[1].split()[0] != 'Z'
+    except OSError:
+        return False

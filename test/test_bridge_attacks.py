@@ -44,7 +44,7 @@ def diag(ros, name):
 
 
 def endpoint(ros, ns, proc, not_this=None):
-    """Return the emulator's ``(host, port)`` from its diagnostics (a restarted one: a new port)."""
+    """Return the emulator's ``(host, port)`` from its diagnostics (restarted: a new port)."""
     def new_endpoint():
         e = diag(ros, f'{ns}/robot_emulator').get('endpoint')
         return e if e and e != not_this else None
@@ -69,9 +69,9 @@ def test_recording_replayed_into_a_restarted_emulator_is_refused(ros, procs, pee
     attacker = peer_factory(ROBOT, KEY)
     # a lax clock bound (30 s, as with clocks hardly synchronised): the recording is then
     # younger than the bound, and what refuses it is the restart rule, not the bound
-    params = dict(bind_address='127.0.0.1', bind_port=0, peer_address='127.0.0.1',
-                  peer_port=station.port, robot_id=ROBOT, key_file=key, link_timeout=0.5,
-                  max_clock_offset=30.0, diagnostics_period=0.2)
+    params = {'bind_address': '127.0.0.1', 'bind_port': 0, 'peer_address': '127.0.0.1',
+              'peer_port': station.port, 'robot_id': ROBOT, 'key_file': key, 'link_timeout': 0.5,
+              'max_clock_offset': 30.0, 'diagnostics_period': 0.2}
     emu = procs('robot_emulator', '/victim', **params)
     target = endpoint(ros, '/victim', emu)
     # the session, recorded on the wire: the robot drives at 1 m/s
@@ -133,7 +133,7 @@ def test_bridge_refuses_its_own_frames_and_takes_the_wrap(ros, procs, peer_facto
     bridge = procs('bridge', '/mirror', bind_address='127.0.0.1', bind_port=0,
                    peer_address='127.0.0.1', peer_port=robot.port, robot_id=ROBOT,
                    key_file=key_file(tmp_path), diagnostics_period=0.2)
-    ros.spin_until(lambda: len(robot.poll()) >= 5, 'the bridge\'s stops', [bridge])
+    ros.spin_until(lambda: len(robot.poll()) >= 5, "the bridge's stops", [bridge])
     reflected = 0
     raw = []
     end = time.monotonic() + 1.0
@@ -190,7 +190,7 @@ def test_forged_frame_cannot_wedge_and_a_flood_is_counted(ros, procs, peer_facto
     bridge = procs('bridge', '/wedge', bind_address='127.0.0.1', bind_port=0,
                    peer_address='127.0.0.1', peer_port=robot.port, robot_id=ROBOT,
                    diagnostics_period=0.2)
-    ros.spin_until(lambda: robot.poll(), 'the bridge\'s first stop', [bridge])
+    ros.spin_until(lambda: robot.poll(), "the bridge's first stop", [bridge])
     odoms = []
     sub = ros.node.create_subscription(Odometry, '/wedge/odom', odoms.append, 1000)
     wait_matched(ros, [bridge], sub)
@@ -283,4 +283,3 @@ def test_node_refuses_a_key_file_others_can_read(procs, tmp_path):
     out = p.output()
     assert 'refused to start' in out and f'mode {mode:04o}' in out
     assert f"chmod 600 '{path}'" in out and 'Traceback' not in out
-

@@ -13,7 +13,7 @@ LIMITS = Limits(wheelbase=0.25, v_max=1.0, beta_max=0.5)
 
 
 def station(**kw):
-    args = dict(limits=LIMITS, cmd_timeout=0.5, max_cmd_age=0.2, heartbeat_period=0.1)
+    args = {'limits': LIMITS, 'cmd_timeout': 0.5, 'max_cmd_age': 0.2, 'heartbeat_period': 0.1}
     args.update(kw)
     return Station(**args)
 
@@ -108,7 +108,7 @@ def test_estop_overrides_everything():
 # -- RobotModel -----------------------------------------------------------------------------
 
 def model(**kw):
-    args = dict(limits=LIMITS, link_timeout=0.5, t0=0.0)
+    args = {'limits': LIMITS, 'link_timeout': 0.5, 't0': 0.0}
     args.update(kw)
     return RobotModel(**args)
 

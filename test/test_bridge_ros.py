@@ -427,16 +427,16 @@ def test_emulator_drives_and_stops_on_link_loss(ros, procs, peer_factory):
 # -- the chain: cmd_vel -> bridge -> UDP or pty -> emulator -> bridge -> odom -------------------
 
 def start_chain(ros, procs, namespace, transport):
-    learn = {} if transport == 'serial' else dict(peer_port=0, learn_peer=True)
+    learn = {} if transport == 'serial' else {'peer_port': 0, 'learn_peer': True}
     emu = procs('robot_emulator', namespace, transport='pty' if transport == 'serial' else 'udp',
                 bind_address='127.0.0.1', bind_port=0, robot_id=5, link_timeout=0.5,
                 diagnostics_period=0.2, **learn)
     endpoint = emulator_endpoint(ros, namespace, [emu])
     if transport == 'serial':
-        link = dict(transport='serial', serial_device=endpoint, baud=115200)
+        link = {'transport': 'serial', 'serial_device': endpoint, 'baud': 115200}
     else:
-        link = dict(bind_address='127.0.0.1', bind_port=0, peer_address='127.0.0.1',
-                    peer_port=int(endpoint.rsplit(':', 1)[1]))
+        link = {'bind_address': '127.0.0.1', 'bind_port': 0, 'peer_address': '127.0.0.1',
+                'peer_port': int(endpoint.rsplit(':', 1)[1])}
     bridge = procs('bridge', namespace, robot_id=5, cmd_timeout=0.4, diagnostics_period=0.2,
                    **link)
     return emu, bridge
@@ -490,7 +490,6 @@ def test_watchdog_stops_the_emulated_robot(ros, procs, transport):
     for p in (bridge, emu):
         p.stop()
         assert 'Traceback' not in p.output()
-
 
 
 # -- a follower scenario through bridge and emulator, against the offline simulator -------------

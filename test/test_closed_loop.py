@@ -42,8 +42,8 @@ def test_method_of_steps_matches_the_closed_form_of_the_first_intervals(k, T):
     t, e = C.integrate_linear(k, 0.0, T, e0=0.2, duration=2 * T)
     first, second = t <= T, (t > T) & (t <= 2 * T)
     assert e[first] == pytest.approx(0.2 * (1 - k * t[first]), abs=1e-12)
-    assert e[second] == pytest.approx(0.2 * (1 - k * t[second] + 0.5 * k * k * (t[second] - T) ** 2),
-                                      abs=1e-9)
+    assert e[second] == pytest.approx(
+        0.2 * (1 - k * t[second] + 0.5 * k * k * (t[second] - T) ** 2), abs=1e-9)
 
 
 def test_neutral_derivative_jump_is_kept_across_the_delay():

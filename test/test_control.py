@@ -2,7 +2,7 @@
 import math
 
 from merlin_formation.control import (Follower, FollowerConfig, Gains, io_linearization,
-                                      p_law, pd_law, validate_follower)
+                                      p_law, pd_law)
 from merlin_formation.history import StateHistory
 from merlin_formation.model import (formation_outputs, formation_rates, Limits, State, step,
                                     yaw_rate)
@@ -47,8 +47,8 @@ def test_guards_keep_inputs_finite():
 
 
 def _cfg(**kw):
-    base = dict(rho_d=2.0, alpha_d=0.5, gains=Gains(0.6767, 0.6767, -0.1353, -0.1353),
-                mode='pd', limits=Limits(L, 2.0, 0.5), delay_max=0.8, leader_timeout=1.5)
+    base = {'rho_d': 2.0, 'alpha_d': 0.5, 'gains': Gains(0.6767, 0.6767, -0.1353, -0.1353),
+            'mode': 'pd', 'limits': Limits(L, 2.0, 0.5), 'delay_max': 0.8, 'leader_timeout': 1.5}
     base.update(kw)
     return FollowerConfig(**base)
 

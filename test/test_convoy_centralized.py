@@ -1,11 +1,10 @@
 """Centralized PMPC (Alg. 2): law (5.16)-(5.18), costate gradient (Thm 5.2), Armijo descent (5.36)."""
 import math
 
+from merlin_convoy import centralized as C
+from merlin_convoy.model import on_circle, Phase, Schedule
 import numpy as np
 import pytest
-
-from merlin_convoy import centralized as C
-from merlin_convoy.model import Phase, Schedule, on_circle
 
 
 def _start(N, r, seed=1, noise=0.2):
@@ -15,13 +14,13 @@ def _start(N, r, seed=1, noise=0.2):
 
 
 def test_law_on_a_balanced_circle_is_the_feed_forward_arc():
-    N, r, l = 5, 2.5, 0.25
+    N, r, ell = 5, 2.5, 0.25
     x, y, th = on_circle(2 * math.pi * np.arange(N) / N, r)
-    lp = C.law(x, y, th, (0.6, 0.1, 2.0, 0.4), (0.0, 0.0), r, (0.0, 0.0), 0.0, l)
+    lp = C.law(x, y, th, (0.6, 0.1, 2.0, 0.4), (0.0, 0.0), r, (0.0, 0.0), 0.0, ell)
     assert np.allclose(lp.omega, 0.4)                          # (5.17): D cos(D^T theta) = 0
     assert np.allclose(lp.v, 0.4 * r)                          # (5.16a)
     assert np.allclose(lp.e_dot, 0.0, atol=1e-12)              # (5.18): tangential motion
-    assert np.allclose(lp.beta, math.atan(l / r))              # (5.16b): curvature 1/r
+    assert np.allclose(lp.beta, math.atan(ell / r))            # (5.16b): curvature 1/r
 
 
 @pytest.mark.parametrize('balance', C.BALANCE_COSTS)

@@ -1,11 +1,10 @@
 """Decentralized PMPC (Alg. 3): exact gradients, batching, consensus (5.37), limits, parameters."""
 import math
 
-import numpy as np
-import pytest
-
 from merlin_convoy import decentralized as Dz
 from merlin_convoy.decentralized import AgentParams, Neighbour, Pose, Target
+import numpy as np
+import pytest
 
 OWN = Pose(2.4, 0.3, 1.7)
 AHEAD = Neighbour(-0.2, 2.3, 3.0, 0.5, 0.05, 0.01)

@@ -1,12 +1,11 @@
 """Cycle graph (5.3)-(5.4), Kuramoto (5.5), cosine-Kuramoto (5.7), Thm 5.1 and joining (Fig. 5.5)."""
 import math
 
-import numpy as np
-import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-
 from merlin_convoy import kuramoto as K
+import numpy as np
+import pytest
 
 TWO_PI = 2 * math.pi
 

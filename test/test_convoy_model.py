@@ -1,11 +1,10 @@
 """Convoy model (5.15): schedules f_c, f_r, closed-form arcs (5.19), geometry helpers."""
 import math
 
+from merlin_convoy import model as M
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
-
-from merlin_convoy import model as M
 
 
 def test_schedule_is_piecewise_linear_with_radius_floor():
@@ -33,14 +32,14 @@ def test_schedule_refuses_bad_input(kw, msg):
 
 @pytest.mark.parametrize('v, beta', [(0.4, 0.0), (0.4, 0.1), (-0.3, -0.2), (1.0, 1e-9)])
 def test_arc_matches_numerical_integration_of_5_15(v, beta):
-    l = 0.25
+    ell = 0.25
     sch = M.Schedule()
     q0 = np.array([1.0, -0.5, 0.7, 0.0, 0.0, 2.5])
 
     def f(t, q):
-        return M.convoy_rate(q, np.array([v]), np.array([beta]), t, sch, l)
+        return M.convoy_rate(q, np.array([v]), np.array([beta]), t, sch, ell)
     sol = solve_ivp(f, (0, 2.0), q0, rtol=1e-11, atol=1e-12)
-    x, y, th = M.arc(q0[0], q0[1], q0[2], v, beta, 2.0, l)
+    x, y, th = M.arc(q0[0], q0[1], q0[2], v, beta, 2.0, ell)
     assert np.allclose([x, y, th], sol.y[:3, -1], atol=1e-8)
 
 

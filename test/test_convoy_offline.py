@@ -1,22 +1,22 @@
-"""Offline convoy runs: the two findings, the corrected variants, 5.5.2's four phases, 5.6, the CLI.
+"""
+Offline convoy runs: the two findings, the corrected variants, 5.5.2's four phases, 5.6, the CLI.
 
 Every run is deterministic (seeded initial angles, no noise).
 """
 import json
 import math
 
+from merlin_convoy import offline as off
+from merlin_convoy.decentralized import AgentParams
 import numpy as np
 import pytest
 from scipy.optimize import minimize
-
-from merlin_convoy import offline as O
-from merlin_convoy.decentralized import AgentParams
 
 DEG = math.pi / 180
 
 
 def run(N, duration=20.0, seed=0, **variants):
-    return O.simulate(O.ConvoyConfig(N=N, duration=duration, seed=seed,
+    return off.simulate(off.ConvoyConfig(N=N, duration=duration, seed=seed,
                                      params=AgentParams(**variants)))
 
 
@@ -79,7 +79,7 @@ def test_corrected_gap_cost_balances(N, consensus, t_end):
 
 @pytest.fixture(scope='module')
 def phases():
-    out, sim = O.run_case('decentralized')
+    out, sim = off.run_case('decentralized')
     return out, sim
 
 
@@ -113,24 +113,24 @@ def test_552_radius_change_without_back_and_forth(phases):
 
 
 def test_experiment_5_6_with_5_hz_messages():
-    out, s = O.run_case('experiment')
+    out, s = off.run_case('experiment')
     assert out['radial_rms'] < 0.2 and out['spacing_max'] < 10 * DEG
     assert out['min_distance'] > 0.5
     assert np.abs(s.positions).max() < 3.0                  # stays on the 6 m x 6 m field
 
 
 def test_centralized_law_offline_keeps_a_balanced_circle():
-    cfg = O.ConvoyConfig(N=4, duration=5.0, strategy='centralized', angles=(0.0, 1.5, 3.1, 4.7),
+    cfg = off.ConvoyConfig(N=4, duration=5.0, strategy='centralized', angles=(0.0, 1.5, 3.1, 4.7),
                          gamma=(0.6, 0.1, 2.0, 0.2))
-    s = O.simulate(cfg)
+    s = off.simulate(cfg)
     assert np.abs(s.radial_error).max() < 0.02
     assert s.spacing_error[-1] < 0.5 * s.spacing_error[0]      # the K term re-spreads (5.17)
     assert np.all(np.isnan(s.J))
 
 
 def test_silent_agent_is_dropped_by_its_neighbours():
-    cfg = O.ConvoyConfig(N=5, duration=8.0, seed=2, jitter=0.3, silent=((0, 3.0),))
-    s = O.simulate(cfg)
+    cfg = off.ConvoyConfig(N=5, duration=8.0, seed=2, jitter=0.3, silent=((0, 3.0),))
+    s = off.simulate(cfg)
     k = int(round(3.0 / cfg.dt))
     assert np.all(s.v[k + 1:, 0] == 0.0)
     assert s.min_distance.min() > 0.5
@@ -138,17 +138,17 @@ def test_silent_agent_is_dropped_by_its_neighbours():
 
 def test_summary_fields_and_windows():
     s = run(3, duration=12.0)
-    out = O.summarize(s, [[5.0, 12.0]])
+    out = off.summarize(s, [[5.0, 12.0]])
     assert set(out) == {'radial_rms', 'radial_max', 'spacing_max', 'min_distance', 'effort',
                         'agents', 'windows'}
     e = s.radial_error[s.t >= 5.0 - 1e-9]
     assert out['radial_rms'] == pytest.approx(math.sqrt(np.mean(e * e)))
     assert out['effort'] == pytest.approx(sum(a['effort'] for a in out['agents'].values()))
-    assert O.default_windows([0.0, 10.0, 12.0], 20.0) == [[5.0, 10.0], [17.0, 20.0]]
+    assert off.default_windows([0.0, 10.0, 12.0], 20.0) == [[5.0, 10.0], [17.0, 20.0]]
 
 
 def test_cli_json(capsys):
-    assert O.main(['static', '--json', '--agents', '3', '--duration', '1']) == 0
+    assert off.main(['static', '--json', '--agents', '3', '--duration', '1']) == 0
     out = json.loads(capsys.readouterr().out)
     assert out['N'] == 3 and len(out['agents']) == 3
     assert out['radial_rms'] is None                 # no settled window in 1 s: null, not NaN
@@ -159,7 +159,7 @@ def test_cli_json(capsys):
                                        (['static', '--duration', '0'], '--duration must be > 0'),
                                        (['static', '--alpha', '0.9'], 'alpha must be in')])
 def test_cli_bad_input_is_one_line(argv, msg, capsys):
-    assert O.main(argv) == 2
+    assert off.main(argv) == 2
     err = capsys.readouterr().err
     assert msg in err and err.count('\n') == 1
 
@@ -170,4 +170,4 @@ def test_cli_bad_input_is_one_line(argv, msg, capsys):
                                      ({'angles': (0.0, 1.0)}, 'angles must hold N = 4')])
 def test_config_is_checked(kw, msg):
     with pytest.raises(ValueError, match=msg):
-        O.ConvoyConfig(**kw)
+        off.ConvoyConfig(**kw)

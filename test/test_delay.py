@@ -1,5 +1,6 @@
 """Piecewise-constant delays and the delay line (rules 1 and 4 of 3.7)."""
-from merlin_formation.delay import DelayConfig, DelayLine, PiecewiseConstantDelay, round_up_to_period
+from merlin_formation.delay import (DelayConfig, DelayLine, PiecewiseConstantDelay,
+                                    round_up_to_period)
 
 import pytest
 
@@ -54,10 +55,11 @@ def test_overflow_is_counted():
     assert line.counts['overflow'] == 2 and len(line) == 3
 
 
-@pytest.mark.parametrize('kw,needle', [({'delay_min': -0.1}, 'delay_min = -0.1'),
-                                       ({'delay_min': 0.9}, 'delay_max = 0.8 s must be >= delay_min'),
-                                       ({'loss': 1.0}, 'loss = 1.0'), ({'ts': 0.0}, 'ts = 0.0'),
-                                       ({'hold_time': float('nan')}, 'hold_time must be finite')])
+@pytest.mark.parametrize('kw,needle', [
+    ({'delay_min': -0.1}, 'delay_min = -0.1'),
+    ({'delay_min': 0.9}, 'delay_max = 0.8 s must be >= delay_min'),
+    ({'loss': 1.0}, 'loss = 1.0'), ({'ts': 0.0}, 'ts = 0.0'),
+    ({'hold_time': float('nan')}, 'hold_time must be finite')])
 def test_bad_delay_parameters_are_named(kw, needle):
     with pytest.raises(ValueError, match=needle):
         DelayConfig(**kw)

@@ -265,8 +265,8 @@ def test_fuzz_decoder(shard):
     decodes = sum(counts[k] for k in ('guaranteed', 'semantic', 'forged', 'random',
                                       'random_keyed'))
     bound = poisson_bound(counts['reached_crc'] * CRC_RATE)
-    print(f'\nshard {shard}: {decodes} decodes; ' + ', '.join(f'{k}={v}' for k, v in
-                                                           counts.items())
+    print(f'\nshard {shard}: {decodes} decodes; '
+          + ', '.join(f'{k}={v}' for k, v in counts.items())
           + f'; collision bound {bound}; refusals '
           + ', '.join(f'{r.value}={v}' for r, v in sorted(stats.items(), key=str)))
     assert decodes == n

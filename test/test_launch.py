@@ -1,4 +1,5 @@
-"""Both launch files, checked without executing ``launch`` (PyPI has no launch_ros).
+"""
+Both launch files, checked without executing ``launch`` (PyPI has no launch_ros).
 
 ``launch_ros`` comes only with a ROS install, so these tests parse the
 launch files (``ast``) and check what they would start: the arguments they
@@ -11,9 +12,8 @@ import ast
 import importlib.util
 from pathlib import Path
 
-import pytest
-
 from merlin_formation import scenario as S
+import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 LAUNCH = ROOT / 'launch'

@@ -59,7 +59,7 @@ def _shuffle_across_writers(events, rng):
         streams.setdefault('own' if e[0] == 'own' else e[0], []).append(e)
     order = [w for w, s in streams.items() for _ in s]
     rng.shuffle(order)
-    pos = {w: 0 for w in streams}
+    pos = dict.fromkeys(streams, 0)
     out = []
     for w in order:
         out.append(streams[w][pos[w]])

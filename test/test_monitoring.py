@@ -1,4 +1,5 @@
-"""Monitoring outputs (issue 11, items 5, 9, 10, 11): numbers, /diagnostics, frames, markers.
+"""
+Monitoring outputs (issue 11, items 5, 9, 10, 11): numbers, /diagnostics, frames, markers.
 
 The pure parts (:mod:`merlin_formation.monitoring`) are checked against
 Eq. (3.1); the follower node is driven in-process with its publishers
@@ -9,13 +10,12 @@ import json
 import math
 from pathlib import Path
 
-import pytest
-
 from merlin_formation import params as P
 from merlin_formation.control import Command
-from merlin_formation.model import State, formation_outputs
-from merlin_formation.monitoring import (VALUE_FIELDS, VALUE_NAMES, Every, desired_position,
-                                         frame_prefix, values_vector)
+from merlin_formation.model import formation_outputs, State
+from merlin_formation.monitoring import (desired_position, Every, frame_prefix, VALUE_FIELDS,
+                                         VALUE_NAMES, values_vector)
+import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 

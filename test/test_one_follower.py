@@ -1,4 +1,5 @@
-"""README "One follower by hand": the four shell commands, exactly as written, work.
+"""
+README "One follower by hand": the four shell commands, exactly as written, work.
 
 The commands are the ones in the header of ``config/one_follower.yaml``
 (and in the README section): sim, leader, delay_buffer with its remaps,
@@ -6,10 +7,10 @@ follower.  The sim runs its lockstep at real-time pace (``rate:=1.0``); the
 other nodes run free on sim time.  The follower must then track with the
 delays of the buffer (never the 0.1 s of a buffer on wall time, item 5).
 """
+from pathlib import Path
 import re
 import shlex
 import time
-from pathlib import Path
 
 from merlin_formation import scenario as S
 from rosutil import node_process, ros_node, spin_until  # noqa: F401 - fixtures

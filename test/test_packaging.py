@@ -18,7 +18,7 @@ sys.path.insert(0, str(ROOT))
 
 
 def _setup_executables():
-    """Return the ``EXECUTABLES`` dict of ``setup.py`` (read, not run: ``setup()`` must not start)."""
+    """Return ``setup.py``'s ``EXECUTABLES`` dict (read, not run: ``setup()`` must not start)."""
     tree = ast.parse((ROOT / 'setup.py').read_text())
     for node in tree.body:
         if isinstance(node, ast.Assign) and [t.id for t in node.targets] == ['EXECUTABLES']:
@@ -71,14 +71,15 @@ def test_installed_executable_runs_and_finds_its_share_dir(workspace):
                           'install/merlin/lib/merlin/scenario --list'],
                          cwd=ws, capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
-    assert 'v_formation' in out.stdout and str(workspace / 'share' / 'merlin' / 'config') in out.stdout
+    assert 'v_formation' in out.stdout
+    assert str(workspace / 'share' / 'merlin' / 'config') in out.stdout
 
 
 def test_package_xml_declares_every_runtime_dependency():
     text = (ROOT / 'package.xml').read_text()
-    for dep in ['rclpy', 'std_msgs', 'nav_msgs', 'geometry_msgs', 'diagnostic_msgs', 'rosgraph_msgs',
-                'rcl_interfaces', 'python3-numpy', 'python3-scipy', 'python3-yaml',
-                'python3-matplotlib', 'python3-serial', 'launch_ros']:
+    for dep in ['rclpy', 'std_msgs', 'nav_msgs', 'geometry_msgs', 'diagnostic_msgs',
+                'rosgraph_msgs', 'rcl_interfaces', 'python3-numpy', 'python3-scipy',
+                'python3-yaml', 'python3-matplotlib', 'python3-serial', 'launch_ros']:
         assert f'<exec_depend>{dep}</exec_depend>' in text, dep
     assert '<build_type>ament_python</build_type>' in text
 

@@ -1,4 +1,5 @@
-"""Parameters are never silently wrong (issue 11, items 1, 2 and 19).
+"""
+Parameters are never silently wrong (issue 11, items 1, 2 and 19).
 
 * The scenario loader refuses keys no node declares, with a "did you mean".
 * A node warns about node-specific overrides it does not declare; keys of
@@ -8,15 +9,14 @@
   for any params file (rcl: the later one wins).
 * Mode ``uncompensated`` says its (3.15) check is conservative.
 """
-import textwrap
 from pathlib import Path
-
-import pytest
+import textwrap
 
 from merlin.ros_util import shared_section, undeclared_overrides
 from merlin_formation import params as P
 from merlin_formation import scenario as S
 from merlin_formation.control import FollowerConfig, Gains
+import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 V_FORMATION = ROOT / 'config' / 'v_formation.yaml'

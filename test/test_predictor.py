@@ -51,8 +51,9 @@ def test_leader_twist_uses_odometry_and_estimates_only_when_it_is_missing():
 
 
 def _cfg(**kw):
-    base = dict(rho_d=2.0, alpha_d=math.pi / 4, gains=Gains(0.6767, 0.6767, -0.1353, -0.1353),
-                mode='predictor', limits=Limits(L, 2.0, 0.5), delay_max=T8, leader_timeout=1.5)
+    base = {'rho_d': 2.0, 'alpha_d': math.pi / 4,
+            'gains': Gains(0.6767, 0.6767, -0.1353, -0.1353), 'mode': 'predictor',
+            'limits': Limits(L, 2.0, 0.5), 'delay_max': T8, 'leader_timeout': 1.5}
     base.update(kw)
     return FollowerConfig(**base)
 
@@ -107,7 +108,7 @@ def test_mode_is_a_parameter_choice():
     assert 'predictor' in MODES
     assert 'predictor' in next(p for p in P.FOLLOWER if p.name == 'mode').choices
     assert P.follower_config({'mode': 'predictor'}).mode == 'predictor'
-    with pytest.raises(ValueError, match="predictor"):
+    with pytest.raises(ValueError, match='predictor'):
         P.follower_config({'mode': 'smith'})
 
 

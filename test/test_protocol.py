@@ -179,8 +179,8 @@ def test_sizes():
 # -- round trips -------------------------------------------------------------------
 
 finite = st.floats(allow_nan=False, allow_infinity=False)
-header = dict(robot_id=st.integers(0, P.U16_MAX), seq=st.integers(0, P.U32_MAX),
-              stamp_us=st.integers(0, P.U64_MAX))
+header = {'robot_id': st.integers(0, P.U16_MAX), 'seq': st.integers(0, P.U32_MAX),
+          'stamp_us': st.integers(0, P.U64_MAX)}
 frames = st.one_of(
     st.builds(StateFrame, **header, x=finite, y=finite, theta=finite, v=finite, beta=finite,
               omega=finite, flags=st.integers(0, 7)),

@@ -23,8 +23,8 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 #: a cheap problem with a general wheelbase, eps and phi
-SMALL = dict(n_followers=5, radius=1.3, wheelbase=0.7, eps=0.2, phi=0.3, perturbation=0.1,
-             horizon=2.0, n_directions=4, dt=0.1)
+SMALL = {'n_followers': 5, 'radius': 1.3, 'wheelbase': 0.7, 'eps': 0.2, 'phi': 0.3,
+         'perturbation': 0.1, 'horizon': 2.0, 'n_directions': 4, 'dt': 0.1}
 #: CLI options of a cheap, valid run (the bad-input tests change one of them)
 CHEAP = ['--horizon', '0.5', '--directions', '2', '--max-iter', '2', '--quiet']
 
@@ -159,25 +159,26 @@ def test_at_target_hessian_is_rigidity_form():
 # off-centre point (4.17)-(4.19) with a general wheelbase
 # --------------------------------------------------------------------------
 
-@pytest.mark.parametrize('l, eps, phi', [(1.0, 0.1, 0.0), (0.25, 0.05, 0.4), (2.0, 0.3, -1.2)])
-def test_control_drives_the_off_centre_point_at_mu(l, eps, phi):
+@pytest.mark.parametrize('ell, eps, phi', [(1.0, 0.1, 0.0), (0.25, 0.05, 0.4), (2.0, 0.3, -1.2)])
+def test_control_drives_the_off_centre_point_at_mu(ell, eps, phi):
     rng = np.random.default_rng(7)
     theta = rng.uniform(0, 2 * math.pi, 20)
     mu = rng.standard_normal((20, 2))
-    M = R.point_jacobian(theta, l, eps, phi)
-    assert np.allclose(np.linalg.det(M), l + eps * math.cos(phi))      # det M
-    v, omega = R.control(mu, theta, l, eps, phi)
+    M = R.point_jacobian(theta, ell, eps, phi)
+    assert np.allclose(np.linalg.det(M), ell + eps * math.cos(phi))      # det M
+    v, omega = R.control(mu, theta, ell, eps, phi)
     assert np.allclose(np.einsum('nij,nj->ni', M, np.stack([v, omega], -1)), mu)  # (4.18)-(4.19)
     # z' along the car kinematics (4.16) equals mu (finite difference of (4.17))
     x = rng.standard_normal((20, 2))
     h = 1e-6
 
     def z(t):
-        return R.off_centre_point(x + t * v[:, None] * R.p3(theta), theta + t * omega, l, eps, phi)
+        return R.off_centre_point(x + t * v[:, None] * R.p3(theta), theta + t * omega, ell, eps,
+                                  phi)
 
     assert np.allclose((z(h) - z(-h)) / (2 * h), mu, atol=1e-7)
-    beta = R.steering_angle(v, omega, l)
-    assert np.allclose(np.tan(beta) * v / l, omega)                    # (4.16)
+    beta = R.steering_angle(v, omega, ell)
+    assert np.allclose(np.tan(beta) * v / ell, omega)                    # (4.16)
 
 
 # --------------------------------------------------------------------------
@@ -269,7 +270,7 @@ def test_defaults_ordering_and_inward_optimum(capsys):
     p = rep['parameters']
     assert (p['n_followers'], p['radius'], p['wheelbase'], p['eps'], p['phi'],
             p['perturbation'], p['horizon'], p['n_directions']) == (6, 1.0, 1.0, 0.1, 0.0,
-                                                                   0.1, 12.0, 16)
+                                                                    0.1, 12.0, 16)
     J = rep['cost']
     assert J['optimal'] <= J['tangential'] < J['uniform']              # the issue's ordering
     assert rep['descent']['converged'] is True
@@ -285,7 +286,7 @@ def test_defaults_ordering_and_inward_optimum(capsys):
     assert len(lines) == rep['descent']['iterations'] >= 1
     assert all('J = ' in ln and '|grad J| = ' in ln and 'step = ' in ln for ln in lines)
     assert float(lines[-1].split('J = ')[1].split(',')[0]) == pytest.approx(J['optimal'],
-                                                                              rel=1e-8)
+                                                                            rel=1e-8)
 
 
 def test_short_horizon_reverses_tangential_and_uniform():
@@ -301,9 +302,9 @@ def test_short_horizon_reverses_tangential_and_uniform():
 # Prop. 4.1: V = E along (4.20)
 # --------------------------------------------------------------------------
 
-@pytest.mark.parametrize('l, eps', [(1.0, 0.1), (0.25, 0.4)])
-def test_prop41_energy_non_increasing_for_phi_zero(l, eps):
-    prob = R.Readiness(**dict(SMALL, wheelbase=l, eps=eps, phi=0.0, horizon=3.0,
+@pytest.mark.parametrize('ell, eps', [(1.0, 0.1), (0.25, 0.4)])
+def test_prop41_energy_non_increasing_for_phi_zero(ell, eps):
+    prob = R.Readiness(**dict(SMALL, wheelbase=ell, eps=eps, phi=0.0, horizon=3.0,
                               n_directions=6, dt=0.02))
     rng = np.random.default_rng(9)
     for _ in range(3):
@@ -436,7 +437,7 @@ def test_bad_input_boundary_pairs(capsys, tmp_path, option, good, bad):
 
 
 def test_stage_memory_bound(capsys):
-    """The exact adjoint keeps every RK4 stage: a run that would need > 1 GB is refused up front."""
+    """The exact adjoint keeps every RK4 stage: a run needing > 1 GB is refused up front."""
     steps_allowed = R.MAX_STAGE_BYTES / (4 * 3 * 8 * 16 * 6)           # defaults: K = 16, N_f = 6
     R.Readiness(horizon=0.1 * 0.999 * steps_allowed)                   # just inside: constructs
     with pytest.raises(ValueError, match='GB'):

@@ -59,8 +59,10 @@ def test_rightmost_root_is_a_root(k, d, T):
 
 
 @pytest.mark.parametrize('bad, message', [
-    (dict(k=1.0, d=1.0, T=0.8), '-1 < d < 1'), (dict(k=1.0, d=-1.0, T=0.8), '-1 < d < 1'),
-    (dict(k=1.0, d=0.0, T=-1e-9), 'T must be >= 0'), (dict(k=math.nan, d=0.0, T=0.8), 'k'),
+    ({'k': 1.0, 'd': 1.0, 'T': 0.8}, '-1 < d < 1'),
+    ({'k': 1.0, 'd': -1.0, 'T': 0.8}, '-1 < d < 1'),
+    ({'k': 1.0, 'd': 0.0, 'T': -1e-9}, 'T must be >= 0'),
+    ({'k': math.nan, 'd': 0.0, 'T': 0.8}, 'k'),
 ])
 def test_bad_input_names_the_bound(bad, message):
     with pytest.raises(ValueError, match=message):
@@ -68,7 +70,7 @@ def test_bad_input_names_the_bound(bad, message):
 
 
 def test_follower_gain_check_never_loads_numpy_or_scipy():
-    """The follower's start-up path (params -> gains -> roots) stays within the standard library."""
+    """The follower's start-up path (params -> gains -> roots) needs only the standard library."""
     code = ('import sys\n'
             'from merlin_formation import control, gains, params\n'
             'for d in (0.0, -0.135):\n'

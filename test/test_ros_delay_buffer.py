@@ -41,7 +41,8 @@ def test_two_buffers_in_one_process_delay_and_keep_stamps(node_process, ros_node
         sent.append(t)
         n.executor_.spin_once(timeout_sec=0.05)
     spin_until(n, lambda: len(got['/b1/leader/odom']) == 30 and len(got['/b2/leader/odom']) == 30
-               and '/lossy/delay_buffer' in diags and diags['/lossy/delay_buffer']['received'] == 30)
+               and '/lossy/delay_buffer' in diags
+               and diags['/lossy/delay_buffer']['received'] == 30)
     for topic in ('/b1/leader/odom', '/b2/leader/odom'):
         stamps = [s for _, s in got[topic]]
         assert stamps == pytest.approx(sent, abs=1e-6)          # rule 4: stamps unchanged

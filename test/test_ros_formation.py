@@ -13,7 +13,7 @@ import time
 
 import pytest
 
-from rosutil import spin_until
+from rosutil import children, spin_until
 
 rclpy = pytest.importorskip('rclpy')
 pytestmark = pytest.mark.ros
@@ -22,35 +22,19 @@ RHO_TOL = 0.001                    # [m]
 ALPHA_TOL = math.radians(0.05)     # [rad]
 
 
-def _children(pid):
-    """``{pid: cmdline}`` of the direct children of ``pid``."""
-    out = {}
-    for d in os.listdir('/proc'):
-        if not d.isdigit():
-            continue
-        try:
-            with open(f'/proc/{d}/stat') as f:
-                ppid = int(f.read().rsplit(')', 1)[1].split()[1])
-            if ppid == pid:
-                with open(f'/proc/{d}/cmdline', 'rb') as f:
-                    out[int(d)] = f.read().replace(b'\0', b' ').decode()
-        except (OSError, IndexError, ValueError):
-            continue
-    return out
-
-
 def test_nodes_stop_when_the_runner_is_killed(tmp_path):
     """A runner killed by SIGKILL (a CI timeout, say) leaves no nodes on the domain."""
     # no_delay: 7 node processes, a lighter load for the tests running beside this one
     runner = subprocess.Popen([sys.executable, '-m', 'merlin', 'scenario', 'no_delay',
-                               '--no-plot', '--no-record', '--quiet', '--out', str(tmp_path / 'r')],
+                               '--no-plot', '--no-record', '--quiet',
+                               '--out', str(tmp_path / 'r')],
                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         end = time.monotonic() + 60
         kids = {}
         while time.monotonic() < end and len(kids) < 7:     # sim, leader, 4 followers, monitor
             time.sleep(0.2)
-            kids = _children(runner.pid)
+            kids = children(runner.pid)
         assert len(kids) >= 7, kids
     finally:
         runner.kill()

@@ -4,10 +4,9 @@ import subprocess
 import sys
 import textwrap
 
-import pytest
-
 from merlin_formation import scenario as S
 from merlin_formation.gains import optimal_pd
+import pytest
 
 SHIPPED = ['v_formation', 'no_delay', 'uncompensated', 'p_type', 'merlin_experiment']
 

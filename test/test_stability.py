@@ -234,10 +234,10 @@ def test_oscillation_label_matches_d0_branch_point():
     assert not gains.check_gain('rho', 4 * E2 / T, -E2, T).oscillatory
 
 
-@pytest.mark.parametrize('bad', [dict(k=math.nan), dict(d=1.0), dict(d=-1.0), dict(T=-0.1),
-                                 dict(T=math.inf)])
+@pytest.mark.parametrize('bad', [{'k': math.nan}, {'d': 1.0}, {'d': -1.0}, {'T': -0.1},
+                                 {'T': math.inf}])
 def test_bad_input_names_argument(bad):
-    args = dict(k=1.0, d=0.0, T=0.8)
+    args = {'k': 1.0, 'd': 0.0, 'T': 0.8}
     args.update(bad)
     (name,) = bad
     with pytest.raises(ValueError, match=name):
@@ -301,21 +301,23 @@ def test_internal_coefficients_3_41():
     M, N = S.internal_coefficients(0.5, 0.087, 1.5, 0.52, 0.25)
     assert M == pytest.approx(0.5 / (1.5 * math.cos(0.52)))
     assert N == pytest.approx(0.5 * math.tan(0.087) / 0.25)
-    for bad, name in [(dict(v_leader=0.0), 'v_leader'), (dict(rho_d=-1.0), 'rho_d'),
-                      (dict(alpha_d=math.pi / 2), 'alpha_d'), (dict(wheelbase=math.nan), 'wheelbase'),
-                      (dict(beta_leader=2.0), 'beta_leader')]:
-        args = dict(v_leader=0.5, beta_leader=0.087, rho_d=1.5, alpha_d=0.52, wheelbase=0.25)
+    for bad, name in [({'v_leader': 0.0}, 'v_leader'), ({'rho_d': -1.0}, 'rho_d'),
+                      ({'alpha_d': math.pi / 2}, 'alpha_d'),
+                      ({'wheelbase': math.nan}, 'wheelbase'),
+                      ({'beta_leader': 2.0}, 'beta_leader')]:
+        args = {'v_leader': 0.5, 'beta_leader': 0.087, 'rho_d': 1.5, 'alpha_d': 0.52,
+                'wheelbase': 0.25}
         args.update(bad)
         with pytest.raises(ValueError, match=name):
             S.internal_coefficients(**args)
 
 
 def test_leader_steering_bound_is_the_equilibrium_condition():
-    rho_d, alpha_d, l = 1.5, 0.52, 0.25
-    b = S.leader_steering_bound(rho_d, alpha_d, l)
-    assert b == pytest.approx(math.atan(l / (rho_d * math.cos(alpha_d))))
+    rho_d, alpha_d, ell = 1.5, 0.52, 0.25
+    b = S.leader_steering_bound(rho_d, alpha_d, ell)
+    assert b == pytest.approx(math.atan(ell / (rho_d * math.cos(alpha_d))))
     for beta, case in ((b * (1 - EPS), '|M|>|N|'), (b * (1 + EPS), '|M|<|N|')):
-        M, N = S.internal_coefficients(0.5, beta, rho_d, alpha_d, l)
+        M, N = S.internal_coefficients(0.5, beta, rho_d, alpha_d, ell)
         assert S.internal_equilibria(M, N, 0.8)[0] == case
 
 
@@ -383,7 +385,7 @@ def test_attraction_delay_scaling_and_local_bound():
 def test_attraction_delay_boundary_pair_by_simulation():
     M, N = -1.0, 0.9
     a = S.attraction_delay(M, N)
-    assert a.T_a < 0.5 * a.T_local                                  # global bound is the binding one
+    assert a.T_a < 0.5 * a.T_local                       # the global bound is the binding one
     assert _all_converge(M, N, 0.95 * a.T_a)
     assert not _all_converge(M, N, 1.05 * a.T_a)
 

@@ -1,5 +1,7 @@
 """
-``merlin tune`` as users call it (issue 3): the three call forms, ``--json``, bad input, ``--plot``.
+``merlin tune`` as users call it (issue 3).
+
+The three call forms, ``--json``, bad input, ``--plot``.
 
 Most tests call :func:`merlin_formation.tune.main` in-process with a full
 argv (what ``ros2 run`` and the ``merlin`` dispatcher pass); the subprocess
@@ -176,7 +178,8 @@ def test_check_pd_gains_of_the_issue(capsys):
     assert s.real > rep['chain_abscissa'] and rep['supremum_attained'] is True
     assert rep['kT_bound'] == pytest.approx(pd_bound(d), abs=1e-12)
     assert rep['margin'] == pytest.approx(1.0 - k * T / pd_bound(d), abs=1e-12)
-    assert rep['verification']['ok'] is True and rep['verification']['roots_right_of_supremum'] == 0
+    assert rep['verification']['ok'] is True
+    assert rep['verification']['roots_right_of_supremum'] == 0
     for z in rep['dominant_roots']:
         assert h_residual(c(z), k, d, T) < 1e-9
     # d > -e^-2: Lemma 3.2 with b = 0, a = W_0(d e) - 1 (3.34), k = Psi(a) / T (3.33)
@@ -200,7 +203,7 @@ def test_check_lemma_3_2_points(capsys, d):
 
 @pytest.mark.parametrize('d', [0.0, -0.135, -0.5, -0.9, 0.5, 0.9])
 def test_check_boundary_pairs(capsys, d):
-    """Just inside (3.15)/(3.23): stable, no root in Re s >= 0; just outside: a root in Re s > 0."""
+    """Just inside (3.15)/(3.23): stable, no root in Re s >= 0; outside: a root in Re s > 0."""
     T = 0.8
     k_edge = pd_bound(d) / T
     inside = run_json(capsys, '--delay', T, '--k', repr(k_edge * (1 - 1e-6)), '--d', d)
@@ -233,11 +236,11 @@ def test_negative_values_in_scientific_notation(capsys):
 # merlin tune --internal ...: Thm 3.6
 # --------------------------------------------------------------------------
 
-def formation(v=0.5, beta=0.087, rho=1.5, alpha=0.52, l=0.5):
+def formation(v=0.5, beta=0.087, rho=1.5, alpha=0.52, ell=0.5):
     M = v / (rho * math.cos(alpha))                            # Eq. (3.41)
-    N = v * math.tan(beta) / l
+    N = v * math.tan(beta) / ell
     return M, N, ['--v-leader', repr(v), '--beta-leader', repr(beta), '--rho-d', repr(rho),
-                  '--alpha-d', repr(alpha), '--wheelbase', repr(l)]
+                  '--alpha-d', repr(alpha), '--wheelbase', repr(ell)]
 
 
 FORMATION = formation()[2]          # the formation of the issue, wheelbase 0.5 m
@@ -260,7 +263,8 @@ def test_internal_two_equilibria(capsys):
     assert c(x1['rightmost_root']) == pytest.approx(up(lambertw(Mh * T, 0)) / T, abs=TOL)
     assert c(x2['rightmost_root']) == pytest.approx(up(lambertw(-Mh * T, 0)) / T, abs=TOL)
     assert x2['heading_offset'] == pytest.approx(-math.asin(N / M), abs=1e-12)
-    assert rep['steering_bound'] == pytest.approx(math.atan(0.5 / (1.5 * math.cos(0.52))), abs=1e-15)
+    assert rep['steering_bound'] == pytest.approx(math.atan(0.5 / (1.5 * math.cos(0.52))),
+                                                  abs=1e-15)
     assert rep['steering_ok'] is True
     assert rep['T_local'] == pytest.approx(math.pi / (2 * Mh), rel=1e-12)
     assert 0.8 * rep['T_local'] < rep['T_a'] <= rep['T_local']
@@ -293,7 +297,7 @@ def test_internal_no_equilibrium(capsys):
 
 
 def test_internal_merged_equilibrium(capsys):
-    """``|M| = |N|``: the leader steers exactly at the bound; one semi-stable equilibrium at pi/2."""
+    """``|M| = |N|``: the leader steers at the bound; one semi-stable equilibrium at pi/2."""
     beta = math.atan(0.5 / (1.5 * math.cos(0.52)))
     _, _, args = formation(beta=beta)
     rep = run_json(capsys, '--internal', *args, '--delay', 0.8)
@@ -496,7 +500,8 @@ def merlin(*args):
 
 
 def test_subprocess_check_with_ros_args(capsys):
-    p = merlin('--delay', 0.8, '--k', 1.2, '--d', -0.135, '--json', '--ros-args', '-r', '__node:=tune')
+    p = merlin('--delay', 0.8, '--k', 1.2, '--d', -0.135, '--json',
+               '--ros-args', '-r', '__node:=tune')
     assert p.returncode == 0, p.stderr
     assert p.stderr == ''
     assert one_json(p.stdout) == run_json(capsys, '--delay', 0.8, '--k', 1.2, '--d', -0.135)
@@ -585,9 +590,9 @@ def test_closed_loop_not_settling_is_null(capsys):
 
 
 def test_closed_loop_path_file_and_delay_profile(capsys):
-    rep = run_json(capsys, '--delay', T8, '--closed-loop', '--path', ROOT / 'config' / 'p_type.yaml',
-                   '--delay-min', 0.4, '--hold-time', 1.0, '--loss', 0.1, '--seed', 3,
-                   '--ts', 0.05, '--alpha-d', 0.3)
+    rep = run_json(capsys, '--delay', T8, '--closed-loop',
+                   '--path', ROOT / 'config' / 'p_type.yaml', '--delay-min', 0.4,
+                   '--hold-time', 1.0, '--loss', 0.1, '--seed', 3, '--ts', 0.05, '--alpha-d', 0.3)
     assert 'p_type' in rep['path'] and rep['ts'] == 0.05 and rep['alpha_d'] == 0.3
     assert rep['delay_profile'] == {'kind': 'piecewise_constant', 'delay_min': 0.4,
                                     'delay_max': T8, 'effective_max': pytest.approx(T8),
@@ -609,9 +614,9 @@ def test_optimize_closed_loop_beats_thm_3_5_inside_the_region(capsys):
 CL_TEXT = [
     (['--delay', T8, '--closed-loop', '--model', 'linear', '--k', 1.2, '--d', -0.135],
      ['  linear (3.20): rightmost root -0.648696+1.79992j 1/s -> decay -0.648696 1/s']),
-    (['--delay', T8, '--closed-loop', '--k', 1.2, '--d', -0.135], ['  formation: circle '
-     '(v_formation merlin1>merlin2), rho_d 2 m, alpha_d 0.785398 rad, Ts 0.1 s, delay '
-     'constant 0.8 s, initial error 0.2 m in rho']),
+    (['--delay', T8, '--closed-loop', '--k', 1.2, '--d', -0.135],
+     ['  formation: circle (v_formation merlin1>merlin2), rho_d 2 m, alpha_d 0.785398 rad, '
+      'Ts 0.1 s, delay constant 0.8 s, initial error 0.2 m in rho']),
 ]
 
 
@@ -639,7 +644,8 @@ CL_BAD = [
     (['--delay', T8, '--closed-loop', '--fit-end', 3.5], ['--fit-end', '4 s <= T1', '3.5']),
     (['--delay', T8, '--closed-loop', '--rho-d', 0.3], ['rho_min = 0.3 m', 'rho_d = 0.3']),
     (['--delay', T8, '--closed-loop', '--alpha-d', 1.6], ['--alpha-d', 'pi/2', '1.6']),
-    (['--delay', T8, '--closed-loop', '--path', 'nowhere.yaml'], ['nowhere.yaml', 'does not exist']),
+    (['--delay', T8, '--closed-loop', '--path', 'nowhere.yaml'],
+     ['nowhere.yaml', 'does not exist']),
     (['--delay', T8, '--closed-loop', '--model', 'linear', '--path', 'straight'],
      ['--path', '--model linear']),
     (['--delay', T8, '--closed-loop', '--model', 'cubic'], ['--model', "invalid choice: 'cubic'"]),
