@@ -139,7 +139,8 @@ class IpoptAgent:
         for k in range(K):
             v, b = U[0, k // per], U[1, k // per]
             xk = X[:, k]
-            opti.subject_to(X[:, k + 1] == xk + P.dt * ca.vertcat(v * ca.cos(xk[2]), v * ca.sin(xk[2]),
+            opti.subject_to(X[:, k + 1] == xk + P.dt * ca.vertcat(v * ca.cos(xk[2]),
+                                                                  v * ca.sin(xk[2]),
                                                                   v * ca.tan(b) / ell))
             p = X[:, k + 1]
             dx, dy = p[0] - cpar[0, k], p[1] - cpar[1, k]
@@ -163,8 +164,9 @@ class IpoptAgent:
         opti.subject_to(opti.bounded(P.v_min, U[0, :], P.v_max))
         opti.subject_to(opti.bounded(-P.beta_max, U[1, :], P.beta_max))
         opti.solver('ipopt', {'print_time': False}, {'print_level': 0, 'sb': 'yes',
-                                                   'max_iter': 100, 'tol': 1e-6})
-        self.opti, self.U, self.X, self.q0, self.nb, self.c, self.rend = opti, U, X, q0, nb, cpar, rend
+                                                     'max_iter': 100, 'tol': 1e-6})
+        self.opti, self.U, self.X, self.q0 = opti, U, X, q0
+        self.nb, self.c, self.rend = nb, cpar, rend
         self.u = np.tile(np.asarray(gamma0, float)[:, None], (1, M_INTERVALS))
         self.x = None
 
@@ -175,11 +177,13 @@ class IpoptAgent:
         zb, _ = dz.neighbour_arc(behind, s, P.wheelbase)
         za, zb = za.ravel(), zb.ravel()
         pred = P.target_prediction == 'constant_velocity'
-        c = target.cx + 1j * target.cy + ((target.vx + 1j * target.vy) * s if pred else 0.0) + 0 * s
+        c = (target.cx + 1j * target.cy + ((target.vx + 1j * target.vy) * s if pred else 0.0)
+             + 0 * s)
         opti.set_value(self.q0, [own.x, own.y, own.theta])
         opti.set_value(self.nb, np.vstack([za.real, za.imag, zb.real, zb.imag]))
         opti.set_value(self.c, np.vstack([c.real, c.imag]))
-        opti.set_value(self.rend, max(P.r_min, target.r + (target.r_rate * P.t_f if pred else 0.0)))
+        opti.set_value(self.rend,
+                       max(P.r_min, target.r + (target.r_rate * P.t_f if pred else 0.0)))
         opti.set_initial(self.U, self.u)
         if self.x is None:                                    # cold start: Euler on the initial u
             x = np.empty((3, P.K + 1))
@@ -187,7 +191,8 @@ class IpoptAgent:
             per = P.K // M_INTERVALS
             for k in range(P.K):
                 v, b = self.u[:, k // per]
-                x[:, k + 1] = x[:, k] + P.dt * np.array([v * math.cos(x[2, k]), v * math.sin(x[2, k]),
+                x[:, k + 1] = x[:, k] + P.dt * np.array([v * math.cos(x[2, k]),
+                                                         v * math.sin(x[2, k]),
                                                          v * math.tan(b) / P.wheelbase])
             self.x = x
         else:                                                 # warm start: shift by one step
@@ -205,7 +210,7 @@ class IpoptAgent:
 
 
 def closed_loop(N, seconds, make_agent, P, seed=3):
-    """Run N agents on a static target; every agent solves each step. Returns (cost, step times)."""
+    """Run N agents on a static target, each solving every step; return (cost, step times)."""
     cfg = off.ConvoyConfig(N=N, duration=seconds, jitter=0.6, seed=seed, params=P)
     ang = off.initial_angles(N, seed, cfg.min_gap, cfg.jitter)
     x, y, th = on_circle(ang, 2.5)
@@ -249,8 +254,9 @@ def closed_loop(N, seconds, make_agent, P, seed=3):
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
-    ap.add_argument('--repeat', type=int, default=2000, help='calls for the per-agent step (default 2000)')
+    ap = argparse.ArgumentParser(description=__doc__.strip().split('\n\n')[0])
+    ap.add_argument('--repeat', type=int, default=2000,
+                    help='calls for the per-agent step (default 2000)')
     ap.add_argument('--closed-loop-seconds', type=float, default=1.0,
                     help='sim time of the baseline comparison [s] (default 1.0)')
     ap.add_argument('--skip-64', action='store_true', help='skip the 64-agent 60 s convoy')
@@ -269,13 +275,15 @@ def main(argv=None):
 
     print(f'{"N":>4} {"one agent median ms":>20} {"batched step ms":>16} {"per agent ms":>13}')
     for N in (4, 8, 16, 32, 64):
-        m1, _ = timed(lambda: dz.agent_step(*one_agent_inputs(N, N // 2)), max(args.repeat // 4, 50))
+        m1, _ = timed(lambda: dz.agent_step(*one_agent_inputs(N, N // 2)),
+                      max(args.repeat // 4, 50))
         x, y, th = ring_state(N)
         a, h = (np.arange(N) + 1) % N, (np.arange(N) - 1) % N
         v = np.full(N, 0.4)
         b = np.full(N, 0.1)
         batch = (Pose(x, y, th), (v, b), Neighbour(x[a], y[a], th[a], v[a], b[a], P.dt),
-                 Neighbour(x[h], y[h], th[h], v[h], b[h], P.dt), Target(0.0, 0.0, 0.0, 0.0, 2.5, 0.0), P)
+                 Neighbour(x[h], y[h], th[h], v[h], b[h], P.dt),
+                 Target(0.0, 0.0, 0.0, 0.0, 2.5, 0.0), P)
         mb, _ = timed(lambda: dz.agent_step(*batch), max(args.repeat // 20, 20))
         print(f'{N:>4} {m1:>20.3f} {mb:>16.3f} {mb / N:>13.4f}')
 

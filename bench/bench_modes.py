@@ -96,7 +96,7 @@ def row(link, name, mode, k, d, seeds, twist=True):
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    ap = argparse.ArgumentParser(description=__doc__.strip().split('\n\n')[0])
     ap.add_argument('--seeds', type=int, default=5, help='teleop seeds per column (default 5)')
     ap.add_argument('--grid', type=int, default=9,
                     help='grid of the closed-loop optimisation (default 9, as merlin tune)')

@@ -33,7 +33,7 @@ def verdict(ok):
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    ap = argparse.ArgumentParser(description=__doc__.strip().split('\n\n')[0])
     ap.add_argument('--repeat', type=int, default=5, help='gradient calls per N (default 5)')
     ap.add_argument('--followers', default='6,12,24', help='comma-separated N_f (default 6,12,24)')
     args = ap.parse_args(argv)

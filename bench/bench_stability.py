@@ -59,7 +59,7 @@ def verdict(ok):
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    ap = argparse.ArgumentParser(description=__doc__.strip().split('\n\n')[0])
     ap.add_argument('--repeat', type=int, default=300, help='calls per point (default 300)')
     ap.add_argument('--grid', type=int, default=200, help='chart size N x N (default 200)')
     args = ap.parse_args(argv)

@@ -1,8 +1,8 @@
-"""
+r"""
 Start the nodes of one real MERLIN robot on a ROS install: bridge, delay buffer, follower.
 
     ros2 launch merlin robot.launch.py ns:=merlin2 leader:=merlin1
-    ros2 launch merlin robot.launch.py ns:=merlin3 leader:=merlin1 delay:=false \\
+    ros2 launch merlin robot.launch.py ns:=merlin3 leader:=merlin1 delay:=false \
         params_file:=/path/to/my_robots.yaml bridge_params_file:=/path/to/bridge.yaml
 
 ``bridge`` talks to the robot (docs/bridge.md), the ``follower`` follows

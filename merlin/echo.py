@@ -126,7 +126,7 @@ def message_class(type_name):
 
 
 def build_parser():
-    p = argparse.ArgumentParser(prog='merlin echo', description=__doc__.split('\n\n')[0])
+    p = argparse.ArgumentParser(prog='merlin echo', description=__doc__.strip().split('\n\n')[0])
     p.add_argument('topic', help='topic name, e.g. /merlin2/formation')
     p.add_argument('--type', help='message type pkg/msg/Name (default: from the graph)')
     p.add_argument('--once', action='store_true', help='print one message and exit')

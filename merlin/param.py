@@ -171,7 +171,7 @@ def run_verb(node, ns, out):
 
 
 def build_parser():
-    p = argparse.ArgumentParser(prog=PROG, description=__doc__.split('\n\n')[0])
+    p = argparse.ArgumentParser(prog=PROG, description=__doc__.strip().split('\n\n')[0])
     p.add_argument('--timeout', type=float, default=5.0,
                    help='wait this long for the node and each service answer [s]')
     verbs = p.add_subparsers(dest='verb', required=True, metavar='{get,set,list,describe}')

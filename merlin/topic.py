@@ -136,7 +136,7 @@ def topic_list(node, show_types, spin_time):
 
 
 def build_parser():
-    p = argparse.ArgumentParser(prog=PROG, description=__doc__.split('\n\n')[0])
+    p = argparse.ArgumentParser(prog=PROG, description=__doc__.strip().split('\n\n')[0])
     verbs = p.add_subparsers(dest='verb', required=True, metavar='{list,pub,echo}')
     v = verbs.add_parser('list', help='print the topics on the graph')
     v.add_argument('-t', '--show-types', action='store_true', help='also print the types')

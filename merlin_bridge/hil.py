@@ -85,9 +85,15 @@ def check_robots(scn, robots):
 
 
 def sim_sections(doc):
-    """Keys of ``doc`` whose parameters the ``sim`` node (``/sim``) receives."""
+    """
+    Return the keys of ``doc`` that are the ``sim`` node's own sections.
+
+    Those whose parameters ``/sim`` receives and no other node does: not
+    ``/**`` or ``/**/*``, which every node reads.
+    """
     return [k for k, v in doc.items()
-            if k != S.META and isinstance(v, dict) and S._key_matches(str(k), '/sim')]
+            if k != S.META and isinstance(v, dict) and S._key_matches(str(k), '/sim')
+            and not S._key_matches(str(k), '/hil_probe/follower')]
 
 
 def plan(scn, robots, transport, rate, summary_file, key_file=''):
@@ -111,10 +117,8 @@ def plan(scn, robots, transport, rate, summary_file, key_file=''):
     sim_params.update(robots=simulated, expect_subscribers=[expect[r] for r in simulated])
     sim = replace(sim, parameters=tuple(sim_params.items()))
     doc = copy.deepcopy(scn.doc)
-    # only the sim's own sections, not those every node reads ('/**', '/**/*'): the sim's
-    # lockstep, duration and robots are the sim's alone
-    keys = [k for k in sim_sections(doc)
-            if not S._key_matches(str(k), '/hil_probe/follower')] or ['/**/sim']
+    # only the sim's own sections: its lockstep, duration and robots are the sim's alone
+    keys = sim_sections(doc) or ['/**/sim']
     for k in keys:
         # node-specific params-file keys beat -p: the sim's own sections say it too
         body = doc.setdefault(k, {}).setdefault('ros__parameters', {})
@@ -197,7 +201,7 @@ def format_comparison(hil, offline, diff):
 
 def parse_args(argv):
     ap = argparse.ArgumentParser(prog='merlin hil',
-                                 description=__doc__.split('\n\n')[0],
+                                 description=__doc__.strip().split('\n\n')[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument('scenario', help='shipped scenario name or a YAML file')
     ap.add_argument('--robot', action='append', default=[],

@@ -83,7 +83,7 @@ class CentralParams:
 
 
 def check_gamma(gamma):
-    """``gamma = [k_d, k_p, K, u0]`` as a float array; refuses a bad length or non-finite values."""
+    """Return ``gamma = [k_d, k_p, K, u0]`` as a float array; refuse a bad length or non-finite."""
     g = np.asarray(gamma, dtype=float)
     if g.shape != (4,) or not np.all(np.isfinite(g)):
         raise ValueError(f'gamma must be 4 finite values [k_d, k_p, K, u0], got {gamma!r}')
@@ -345,7 +345,8 @@ def plan(q0, gamma0, schedule, P=None, t0=0.0, max_iter=30, s0=1.0, shrink=0.5,
     trial through ``J(0)``, ``J'(0) = -||g||^2`` and the best ``J(s)`` is
     taken if it is lower still (the text's constants are not given; without
     this refinement steepest descent crawls along the stiff ``u0`` direction).
-    ``s_start`` is ``s0`` at the first iteration and then four times the last accepted step (at most ``s0``).
+    ``s_start`` is ``s0`` at the first iteration and then four times the last
+    accepted step (at most ``s0``).
 
     Stops (``converged = True``) when the step falls below ``s_min``,
     ``||g|| < grad_tol`` or the relative decrease of ``J`` is below

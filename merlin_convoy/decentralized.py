@@ -116,15 +116,18 @@ class AgentParams:
         if not 0 <= num('v_min') < self.v_max:
             raise ValueError(f'v_min must be in [0, v_max = {self.v_max}) m/s, got {self.v_min}')
         if self.beta_max >= math.pi / 2:
-            raise ValueError(f'beta_max must be < pi/2 = {math.pi / 2:.6f} rad, got {self.beta_max}')
+            raise ValueError(f'beta_max must be < pi/2 = {math.pi / 2:.6f} rad, '
+                             f'got {self.beta_max}')
         w = tuple(float(x) for x in self.weights)
         if len(w) != 5 or not all(math.isfinite(x) and x >= 0 for x in w):
-            raise ValueError(f'weights must be 5 finite values >= 0 [rho1..rho5], got {self.weights!r}')
+            raise ValueError('weights must be 5 finite values >= 0 [rho1..rho5], '
+                             f'got {self.weights!r}')
         object.__setattr__(self, 'weights', w)
         for name, allowed in (('balance_cost', BALANCE_COSTS), ('consensus', CONSENSUS),
                               ('target_prediction', TARGET_PREDICTION)):
             if getattr(self, name) not in allowed:
-                raise ValueError(f'{name} must be one of {"|".join(allowed)}, got {getattr(self, name)!r}')
+                raise ValueError(f'{name} must be one of {"|".join(allowed)}, '
+                                 f'got {getattr(self, name)!r}')
         if self.alpha is None:
             a = {'metropolis': METROPOLIS_ALPHA, 'scaled': 0.01, 'none': 0.0}[self.consensus]
             object.__setattr__(self, 'alpha', a)
@@ -206,7 +209,8 @@ def cost_and_gradient(own, gamma, ahead, behind, target, params):
     horizon grid, with
 
     * (5.29b) ``L_i1 = rho1/2 (v_i / d_i)^2``,
-    * (5.30b) ``L_i2 = -rho2/2 cos(theta_i - theta_id)``, ``theta_id = pi/2 + atan2(y_i - c2, x_i - c1)``,
+    * (5.30b) ``L_i2 = -rho2/2 cos(theta_i - theta_id)``,
+      ``theta_id = pi/2 + atan2(y_i - c2, x_i - c1)``,
     * (5.31b) ``L_i3 = rho3/2 sum_{j in N_i} exp(-||p_i - p_j||^2)``,
     * (5.32b) ``Psi_i1 = rho4/2 e_i^2``, ``e_i = d_i - r``,
     * (5.33b) ``Psi_i2`` per ``params.balance_cost``.

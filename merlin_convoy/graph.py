@@ -21,7 +21,7 @@ import numpy as np
 
 def ring_positions(n_followers, radius):
     """
-    Place the initial configuration ``x*`` (4.23): followers evenly on the circle, leader in the centre.
+    Place the initial configuration ``x*`` (4.23): followers on the circle, leader in the centre.
 
     Parameters
     ----------

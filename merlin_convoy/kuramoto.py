@@ -108,7 +108,8 @@ def check_ordered(phi, name='phi'):
     k = int(np.argmin(x))
     if x[k] < MIN_GAP:
         raise ValueError(f'{name} has coincident agents {k} and {(k + 1) % a.size}: gap '
-                         f'{x[k]:.3g} rad, must be >= {MIN_GAP:g} rad (Thm 5.1 needs distinct angles)')
+                         f'{x[k]:.3g} rad, must be >= {MIN_GAP:g} rad '
+                         '(Thm 5.1 needs distinct angles)')
     return a
 
 

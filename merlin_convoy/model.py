@@ -87,7 +87,8 @@ class Schedule:
         vel = np.array([p.velocity for p in self.phases] or [(0.0, 0.0)], dtype=float)
         rr = np.array([p.r_rate for p in self.phases] or [0.0], dtype=float)
         if vel.shape[1:] != (2,) or not np.all(np.isfinite(vel)) or not np.all(np.isfinite(rr)):
-            raise ValueError('phases: velocity must be finite 2-vectors [m/s], r_rate finite [m/s]')
+            raise ValueError('phases: velocity must be finite 2-vectors [m/s], '
+                             'r_rate finite [m/s]')
         # c and r at each phase start (piecewise-linear integration, r floored)
         c_at = [np.array(self.c0, dtype=float)]
         r_at = [float(self.r0)]
@@ -108,7 +109,7 @@ class Schedule:
         return self._vel[self._k(t)].copy()
 
     def f_r(self, t):
-        """Return the radius rate ``f_r`` [m/s] of (5.15) at ``t``; 0 once ``r`` sits on ``r_min``."""
+        """Return the radius rate ``f_r`` [m/s] of (5.15) at ``t``; 0 once ``r`` hits ``r_min``."""
         k = self._k(t)
         rate = self._rr[k]
         if rate < 0 and self.r(t) <= self.r_min:
@@ -193,7 +194,8 @@ def phi12(a, second=True):
     inv2 = inv * inv
     p2 = _complex((c + safe * sn - 1.0) * inv2, (sn - safe * c) * inv2)
     if any_small:
-        ser = _complex(0.5 - a2 / 8.0 + a2 * a2 / 144.0, a * (1.0 / 3.0 - a2 / 30.0 + a2 * a2 / 840.0))
+        ser = _complex(0.5 - a2 / 8.0 + a2 * a2 / 144.0,
+                       a * (1.0 / 3.0 - a2 / 30.0 + a2 * a2 / 840.0))
         p2 = np.where(small, ser, p2)
     return p1, p2
 

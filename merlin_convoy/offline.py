@@ -120,7 +120,8 @@ class ConvoyConfig:
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise ValueError(f'{name} must be > 0, got {value!r}')
         if self.strategy not in STRATEGIES:
-            raise ValueError(f'strategy must be one of {"|".join(STRATEGIES)}, got {self.strategy!r}')
+            raise ValueError(f'strategy must be one of {"|".join(STRATEGIES)}, '
+                             f'got {self.strategy!r}')
         if not isinstance(self.comm_every, int) or self.comm_every < 1:
             raise ValueError(f'comm_every must be an integer >= 1 step, got {self.comm_every!r}')
         if self.angles is not None and len(self.angles) != self.N:
@@ -153,7 +154,7 @@ def initial_angles(N, seed, min_gap, jitter=None):
 
 @dataclass
 class Result:
-    """Per-step arrays of one run (row ``k`` is time ``t[k]``; inputs are those applied after it)."""
+    """Per-step arrays of one run (row ``k`` is time ``t[k]``; inputs are those applied after)."""
 
     t: np.ndarray              # (T,) [s]
     x: np.ndarray              # (T, N) [m]

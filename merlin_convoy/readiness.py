@@ -228,8 +228,8 @@ def steering_angle(v, omega, wheelbase):
 
 #: Defaults of ``merlin readiness`` (the regime of the notes' prototype, where
 #: J(opt) <= J(tang) < J(uniform) holds; see docs/readiness.md).
-DEFAULTS = dict(n_followers=6, radius=1.0, wheelbase=1.0, eps=0.1, phi=0.0,
-                perturbation=0.1, horizon=12.0, n_directions=16, dt=0.1)
+DEFAULTS = {'n_followers': 6, 'radius': 1.0, 'wheelbase': 1.0, 'eps': 0.1, 'phi': 0.0,
+            'perturbation': 0.1, 'horizon': 12.0, 'n_directions': 16, 'dt': 0.1}
 
 
 #: Memory bound for the RK4 stages the exact adjoint keeps [bytes].
@@ -325,14 +325,15 @@ class Readiness:
 
     def parameters(self):
         """JSON-ready dict of the parameters."""
-        return dict(n_followers=self.n_followers, radius=self.radius, wheelbase=self.wheelbase,
-                    eps=self.eps, phi=self.phi, perturbation=self.perturbation,
-                    horizon=self.horizon, n_directions=self.n_directions, dt=self.h,
-                    n_steps=self.n_steps, n_edges=len(self.edges),
-                    normalisation='mean over the perturbation direction theta_l '
-                                  '(the integral of (4.27) divided by 2 pi)',
-                    quadrature=f'{self.n_directions}-point trapezoid rule on [0, 2 pi)',
-                    integrator='fixed-step RK4', gradient='exact discrete adjoint of RK4')
+        return {'n_followers': self.n_followers, 'radius': self.radius,
+                'wheelbase': self.wheelbase, 'eps': self.eps, 'phi': self.phi,
+                'perturbation': self.perturbation, 'horizon': self.horizon,
+                'n_directions': self.n_directions, 'dt': self.h,
+                'n_steps': self.n_steps, 'n_edges': len(self.edges),
+                'normalisation': 'mean over the perturbation direction theta_l '
+                                 '(the integral of (4.27) divided by 2 pi)',
+                'quadrature': f'{self.n_directions}-point trapezoid rule on [0, 2 pi)',
+                'integrator': 'fixed-step RK4', 'gradient': 'exact discrete adjoint of RK4'}
 
 
 def check_parameters(n_followers, radius, wheelbase, eps, phi, perturbation, horizon,
@@ -489,9 +490,9 @@ def closed_loop_vjp(prob, s, leader, a):
 
 def costate_rhs_matrix(prob, s, leader, xi):
     """
-    Evaluate the costate dynamics (4.31)-(4.32) in the text's block-matrix form (one state ``(N_f, 3)``).
+    Evaluate the costate dynamics (4.31)-(4.32) for one state ``(N_f, 3)``.
 
-    ``xi_x' = eta H_ff (P1 P3^T xi_x + P2 xi_theta)`` (4.31) and
+    In the text's block-matrix form, ``xi_x' = eta H_ff (P1 P3^T xi_x + P2 xi_theta)`` (4.31) and
     ``xi_theta' = eta [dE/dx_f] ((P1 P2^T + P4 P3^T) xi_x - P3 xi_theta)`` (4.32,
     middle term corrected from the printed ``P4 P1^T``), with ``P_j`` of (4.21)
     and ``[dE/dx_f] = blkdiag(g_i^T)``.  Dense and slow: for checking
@@ -725,10 +726,11 @@ def cost_history(prob, theta0):
 
 
 def _fields(prob):
-    return dict(n_followers=prob.n_followers, radius=prob.radius, wheelbase=prob.wheelbase,
-                eps=prob.eps, phi=prob.phi, perturbation=prob.perturbation,
-                horizon=prob.horizon, n_directions=prob.n_directions, dt=prob.dt,
-                edges=prob.edges, weights=prob.weights)
+    return {'n_followers': prob.n_followers, 'radius': prob.radius,
+            'wheelbase': prob.wheelbase, 'eps': prob.eps, 'phi': prob.phi,
+            'perturbation': prob.perturbation, 'horizon': prob.horizon,
+            'n_directions': prob.n_directions, 'dt': prob.dt,
+            'edges': prob.edges, 'weights': prob.weights}
 
 
 def with_horizon(prob, horizon):

@@ -9,8 +9,9 @@ Steepest descent with Armijo steps (4.33) from the tangential headings on
 the readiness cost (4.27) (mean over ``--directions`` leader-jump
 directions), then J for the optimal, tangential, uniform (theta0 = 0) and
 random headings (and radial ones, pointing away from the leader).  One
-progress line per iteration goes to stderr (``J``, ``|grad J|``, step); ``--json`` prints one JSON object on stdout.  On a ROS
-install the same program is ``ros2 run merlin readiness ...``.  Exit codes:
+progress line per iteration goes to stderr (``J``, ``|grad J|``, step);
+``--json`` prints one JSON object on stdout.  On a ROS install the same
+program is ``ros2 run merlin readiness ...``.  Exit codes:
 0 done, 2 bad input (one line on stderr, no traceback), 3 numerical failure.
 """
 import argparse
@@ -62,7 +63,8 @@ def build_parser():
     p.add_argument('--wheelbase', type=float, default=D['wheelbase'], metavar='L',
                    help=f'wheelbase l > 0 [m] (default {D["wheelbase"]:g})')
     p.add_argument('--epsilon', type=float, default=D['eps'], metavar='E',
-                   help=f'offset eps > 0 of the controlled point (4.17) [m] (default {D["eps"]:g})')
+                   help='offset eps > 0 of the controlled point (4.17) [m] '
+                        f'(default {D["eps"]:g})')
     p.add_argument('--offset-angle', type=float, default=D['phi'], metavar='P',
                    help=f'offset angle phi, |phi| < pi/2 (4.17) [rad] (default {D["phi"]:g})')
     p.add_argument('--perturbation', type=float, default=D['perturbation'], metavar='G',
@@ -135,9 +137,9 @@ _OPTION = {'n_followers': '--followers', 'radius': '--radius', 'wheelbase': '--w
 
 def _problem(ns):
     """Build the :class:`~merlin_convoy.readiness.Readiness` problem; errors name the option."""
-    kw = dict(n_followers=ns.followers, radius=ns.radius, wheelbase=ns.wheelbase,
-              eps=ns.epsilon, phi=ns.offset_angle, perturbation=ns.perturbation,
-              horizon=ns.horizon, n_directions=ns.directions, dt=ns.step)
+    kw = {'n_followers': ns.followers, 'radius': ns.radius, 'wheelbase': ns.wheelbase,
+          'eps': ns.epsilon, 'phi': ns.offset_angle, 'perturbation': ns.perturbation,
+          'horizon': ns.horizon, 'n_directions': ns.directions, 'dt': ns.step}
     try:
         R.check_parameters(**kw)
     except ValueError as exc:
@@ -347,8 +349,8 @@ def make_plots(directory, prob, rep, horizons=PLOT_HORIZONS, max_iter=200):
     ax.plot(x[:-1, 0], x[:-1, 1], 'ko', ms=6, zorder=3)
     ax.plot([x[-1, 0]], [x[-1, 1]], 'ks', ms=8, zorder=3, label='leader')
     arrow = 0.3 * prob.radius
-    for name, style in (('tangential', dict(color='tab:blue', ls='--')),
-                        ('optimal', dict(color='tab:red', ls='-'))):
+    for name, style in (('tangential', {'color': 'tab:blue', 'ls': '--'}),
+                        ('optimal', {'color': 'tab:red', 'ls': '-'})):
         th = np.asarray(sets[name])
         for k in range(prob.n_followers):
             ax.annotate('', xy=x[k] + arrow * np.array([math.cos(th[k]), math.sin(th[k])]),

@@ -1,4 +1,5 @@
-"""Leader-follower formation tracking under communication delay (Ch. 3).
+"""
+Leader-follower formation tracking under communication delay (Ch. 3).
 
 Pure library modules (no rclpy): :mod:`.model`, :mod:`.control`,
 :mod:`.history`, :mod:`.delay`, :mod:`.gains`, :mod:`.paths`,

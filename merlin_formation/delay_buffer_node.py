@@ -1,4 +1,4 @@
-"""
+r"""
 ``delay_buffer``: republish an Odometry topic with piecewise-constant delays.
 
 Subscribes ``input`` and publishes ``output`` (remap both), holding each
@@ -20,9 +20,9 @@ everything due at ``t_k = t_(k-1) + ts`` and then acks step ``k`` on
 or dropped so far).  Its follower computes step ``k`` only with exactly
 those messages, so the result does not depend on scheduling.
 
-    ros2 run merlin delay_buffer --ros-args --params-file config/v_formation.yaml \\
+    ros2 run merlin delay_buffer --ros-args --params-file config/v_formation.yaml \
         -r __ns:=/merlin2 -r input:=/merlin1/odom -r output:=/merlin2/leader/odom
-    ros2 run merlin delay_buffer --link /merlin2:/merlin1/odom:/merlin2/leader/odom \\
+    ros2 run merlin delay_buffer --link /merlin2:/merlin1/odom:/merlin2/leader/odom \
         --link /merlin3:/merlin1/odom:/merlin3/leader/odom --ros-args --params-file f.yaml
 """
 import sys
@@ -94,7 +94,8 @@ class DelayBufferNode(Node):
             cfg = P.delay_config(updated(self, P.DELAY_BUFFER, changes))
         except ValueError as exc:
             return set_result(str(exc))
-        if any(c.name == 'lockstep' for c in changes) or (self.lockstep and cfg.ts != self.line.cfg.ts):
+        if (any(c.name == 'lockstep' for c in changes)
+                or (self.lockstep and cfg.ts != self.line.cfg.ts)):
             return set_result('lockstep and, in lockstep, ts are fixed at start; restart the '
                               'delay_buffer to change them')
         self.line.reconfigure(cfg)
@@ -178,7 +179,7 @@ def parse_links(argv):
 
 
 def compose(argv):
-    """The nodes for ``merlin compose``: one per ``--link``, or one, with arguments ``argv``."""
+    """Create the nodes for ``merlin compose``: one per ``--link``, or one, with ``argv``."""
     links, rest = parse_links(argv)
     kw = node_options(rest)
     if not links:

@@ -330,7 +330,7 @@ class FollowerNode(Node):
 
 
 def compose(argv):
-    """The node for ``merlin compose``, with its own arguments ``argv``."""
+    """Create the node for ``merlin compose``, with its own arguments ``argv``."""
     return [FollowerNode(**node_options(argv))]
 
 

@@ -77,7 +77,7 @@ class LeaderNode(Node):
 
 
 def compose(argv):
-    """The node for ``merlin compose``, with its own arguments ``argv``."""
+    """Create the node for ``merlin compose``, with its own arguments ``argv``."""
     return [LeaderNode(**node_options(argv))]
 
 

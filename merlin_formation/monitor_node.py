@@ -1,4 +1,4 @@
-"""
+r"""
 ``monitor``: a live table of every follower's formation errors and delay.
 
 Watches ``/<robot>/odom`` of every robot and ``/<follower>/formation``.
@@ -8,7 +8,7 @@ reports), not the follower's own delayed view; the delay column is what the
 follower measured from the stamps.  At exit it writes the summary (mean +-
 std of rho and alpha after ``settle_time``) to ``summary_file`` as JSON.
 
-    ros2 run merlin monitor --ros-args -p robots:=[merlin1,merlin2,merlin3] \\
+    ros2 run merlin monitor --ros-args -p robots:=[merlin1,merlin2,merlin3] \
         -p links:=[merlin1>merlin2,merlin1>merlin3]
 """
 import json
@@ -79,8 +79,8 @@ class MonitorNode(Node):
         self.progress = None
         if values['lockstep']:
             self.progress = ObserverProgress(
-                [f'/{r}/odom' for r in values['robots']] + [f'/{f}/formation' for _, f in
-                                                             self.links], values['ts'])
+                [f'/{r}/odom' for r in values['robots']]
+                + [f'/{f}/formation' for _, f in self.links], values['ts'])
             self.observed = Header(frame_id=self.get_fully_qualified_name())
             self.observed_pub = self.create_publisher(Header, OBSERVED_TOPIC, 50)
         self.t = 0.0
@@ -112,8 +112,11 @@ class MonitorNode(Node):
 
     def check_final(self):
         """
-        Write the summary once every robot's odometry and every follower's formation
-        report of the last step are in (the runner waits for this file)."""
+        Write the summary once the last step's odometry and formation reports are in.
+
+        That is, every robot's odometry and every follower's formation report
+        of the last step (the runner waits for this file).
+        """
         end = self.duration - 1e-9
         # a follower silent for 2 s of sim time at the end (stopped, or dropped from the
         # lockstep) is not waited for; a live one reports every step
@@ -195,7 +198,7 @@ class MonitorNode(Node):
 
 
 def compose(argv):
-    """The node for ``merlin compose``, with its own arguments ``argv``."""
+    """Create the node for ``merlin compose``, with its own arguments ``argv``."""
     return [MonitorNode(**node_options(argv))]
 
 

@@ -38,6 +38,7 @@ def values_vector(cmd, rho_d, alpha_d):
         The step's result (nan outputs while stopped stay nan).
     rho_d, alpha_d : float
         Desired separation [m] and bearing [rad].
+
     """
     return [float(cmd.t), float(cmd.rho), float(cmd.alpha), float(cmd.phi), float(rho_d),
             float(alpha_d), cmd.rho - rho_d, cmd.alpha - alpha_d, float(cmd.delay),
@@ -56,6 +57,7 @@ def desired_position(leader, theta_f, rho_d, alpha_d):
     -------
     (x, y) : tuple of float
         The desired slot [m] in the leader's odometry frame.
+
     """
     a = theta_f + alpha_d
     return (leader.x - rho_d * math.cos(a), leader.y - rho_d * math.sin(a))   # Eq. (3.1)

@@ -54,8 +54,8 @@ MONITORING = (
     Param('markers_period', 0.5, 'wall period of the formation markers on /formation_markers '
           '(visualization_msgs/MarkerArray: desired slot, link); 0 = every step', 's',
           0.0, 3600.0),
-    Param('markers_frame', 'odom', 'frame of the markers: the one frame of the leader\'s and '
-          'the own odometry, which the law compares (the sim\'s: odom)'),
+    Param('markers_frame', 'odom', "frame of the markers: the one frame of the leader's and "
+          "the own odometry, which the law compares (the sim's: odom)"),
     Param('tf_period', 0.1, 'wall period of the TF <prefix>/odom -> <prefix>/base_link '
           '(only where tf2_msgs is importable); 0 = every step', 's', 0.0, 3600.0),
 )
@@ -144,7 +144,7 @@ MONITOR = (
     Param('links', [''], 'formation links as "leader>follower"'),
     Param('settle_time', 20.0, 'statistics start after this time', 's', 0.0, 1e7),
     Param('summary_file', '', 'write the JSON summary here at exit (empty = no file)'),
-    Param('duration', 0.0, 'also write the summary as soon as every robot\'s odometry reached '
+    Param('duration', 0.0, "also write the summary as soon as every robot's odometry reached "
           'this sim time (0 = only at exit)', 's', 0.0, 1e7),
     Param('period', 1.0, 'table print period (wall clock)', 's', 0.0, 3600.0),
     Param('ts', 0.1, 'sampling period Ts of the watched robots', 's', 0.001, 10.0),
@@ -176,7 +176,8 @@ def check_ranges(table, values):
         elif not isinstance(value, (int, float)) or not math.isfinite(value):
             errors.append(f'{name} = {value!r} must be a finite number')
         elif p.low is not None and not p.low <= value <= p.high:
-            errors.append(f'{name} = {value} is outside [{p.low}, {p.high}] {p.unit or ""}'.rstrip())
+            errors.append(f'{name} = {value} is outside [{p.low}, {p.high}] '
+                          f'{p.unit or ""}'.rstrip())
     return errors
 
 
@@ -190,11 +191,11 @@ def _build(table, values, factory):
 
 def limits_from(values):
     return _build(LIMITS, values, lambda m: Limits(float(m['wheelbase']), float(m['v_max']),
-                                                  float(m['beta_max'])))
+                                                   float(m['beta_max'])))
 
 
 def follower_config(values):
-    """Validated :class:`FollowerConfig` from parameter values (raises ``ValueError``)."""
+    """Return the validated :class:`FollowerConfig` of parameter values (or ``ValueError``)."""
     def make(m):
         return FollowerConfig(
             rho_d=float(m['rho_d']), alpha_d=float(m['alpha_d']),
@@ -206,14 +207,14 @@ def follower_config(values):
 
 
 def delay_config(values):
-    """Validated :class:`DelayConfig` from parameter values (raises ``ValueError``)."""
+    """Return the validated :class:`DelayConfig` of parameter values (or ``ValueError``)."""
     return _build(DELAY_BUFFER, values, lambda m: DelayConfig(
         float(m['delay_min']), float(m['delay_max']), float(m['hold_time']), float(m['ts']),
         float(m['loss']), int(m['seed']), int(m['max_pending'])))
 
 
 def leader_path(values):
-    """Validated :class:`LeaderPath` (``None`` for teleop) from parameter values."""
+    """Return the validated :class:`LeaderPath` (``None`` for teleop) of parameter values."""
     def make(m):
         if m['path'] == 'teleop':
             limits_from(m)
@@ -229,7 +230,11 @@ UNCOMPENSATED_NOTE = ('; mode uncompensated: its loop (3.9) has no delay, so thi
 
 
 def certified_text(cfg):
-    """What the follower's start log says its gains were checked for (see :func:`gain_errors`)."""
+    """
+    Return what the follower's start log says its gains were checked for.
+
+    See :func:`gain_errors`.
+    """
     if cfg.mode == 'predictor':
         return 'certified for any delay (the predictor loop has no delay: (3.3))'
     if cfg.mode == 'uncompensated':

@@ -77,7 +77,7 @@ def resolve(name_or_path):
 
 
 def _key_matches(key, fqn):
-    """rcl's node-name matching for params-file keys (``/**``, ``/*``, exact)."""
+    """Match a params-file key to a node name as rcl does (``/**``, ``/*``, exact)."""
     key = key if key.startswith('/') else '/' + key
     if key == fqn:
         return True
@@ -191,7 +191,8 @@ def load(name_or_path):
                 raise ScenarioError(f"{fname}: robot '{fol}' has two leaders")
             try:
                 followers[fol] = P.follower_config(node_params(doc, f'/{fol}/follower'))
-                delay = P.delay_config(node_params(doc, f'/{fol}/delay_buffer')) if buffers else None
+                delay = (P.delay_config(node_params(doc, f'/{fol}/delay_buffer')) if buffers
+                         else None)
                 if delay is not None and delay.delay_max <= 0.0:
                     delay = None        # a zero-delay link is a direct link (no buffer)
             except ValueError as exc:
@@ -366,7 +367,7 @@ def node_specs(scn, summary_file=None, sim_overrides=(), extra_subscribers=0,
     delay buffers take part in the step protocol (docs/lockstep.md) and need
     no sim time: they compute from the stamps of their inputs.
     """
-    expect = {r: 1 for r in scn.robots}          # the monitor
+    expect = dict.fromkeys(scn.robots, 1)        # the monitor
     expect[scn.leader] += 1                      # the leader node
     step = (('lockstep', True),) if lockstep else ()
     specs = [NodeSpec('leader', 'leader', f'/{scn.leader}')]
@@ -420,7 +421,7 @@ def node_specs(scn, summary_file=None, sim_overrides=(), extra_subscribers=0,
 
 def robot_specs(ns, leader, delay=True):
     """
-    The nodes of one real robot (``launch/robot.launch.py``), without ``launch``.
+    Return the nodes of one real robot (``launch/robot.launch.py``), without ``launch``.
 
     ``bridge`` (the robot's odometry and commands, docs/bridge.md), the
     ``follower`` of ``leader`` and, with ``delay``, a ``delay_buffer`` on the
@@ -453,7 +454,7 @@ def robot_specs(ns, leader, delay=True):
 
 def composed(specs, n):
     """
-    The specs as ``merlin compose`` processes: the station, then ``n`` for the rest.
+    Group the specs into ``merlin compose`` processes: the station, then ``n`` for the rest.
 
     A link's delay buffer and follower stay in the same process.
     """

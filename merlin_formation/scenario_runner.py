@@ -30,7 +30,8 @@ from merlin_formation.summary import format_table
 
 
 def parse_args(argv):
-    ap = argparse.ArgumentParser(prog='merlin scenario', description=__doc__.split('\n\n')[0],
+    ap = argparse.ArgumentParser(prog='merlin scenario',
+                                 description=__doc__.strip().split('\n\n')[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument('scenario', nargs='?', help='shipped scenario name or a YAML file')
     ap.add_argument('--list', action='store_true', help='list the shipped scenarios')
@@ -108,7 +109,8 @@ class Processes:
 
     def start(self, spec, params_file):
         cmd = [sys.executable, '-m', 'merlin', spec.executable] + spec.ros_args(params_file)
-        label = spec.label or (spec.namespace.strip('/') + '_' if spec.namespace else '') + spec.name
+        label = spec.label or ((spec.namespace.strip('/') + '_' if spec.namespace else '')
+                               + spec.name)
         logf = open(self.out / 'logs' / f'{label}.log', 'w')
         # the node stops if this runner dies (merlin.cli.die_with_parent)
         env = dict(os.environ, MERLIN_PARENT_PID=str(os.getpid()))
@@ -153,9 +155,12 @@ class Processes:
 
     def failure(self, label, code):
         """
-        What to say when process ``label`` died: its log tail, and the tails of the
-        nodes that tail names (the sim names the controller that did not answer, a
-        parked controller names the source it waits for)."""
+        Say why process ``label`` died: its log tail and those of the nodes it names.
+
+        The tail may name other nodes (the sim names the controller that did
+        not answer, a parked controller names the source it waits for); their
+        tails follow.
+        """
         text = f'process {label} exited with code {code}:\n' + self.tail(label)
         seen, todo = {label}, [text]
         while todo:
@@ -170,7 +175,7 @@ class Processes:
         return text
 
 
-FASTDDS_PROFILE = '''<?xml version="1.0" encoding="UTF-8"?>
+FASTDDS_PROFILE = """<?xml version="1.0" encoding="UTF-8"?>
 <!-- Written by merlin scenario.  With ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST,
      Fast DDS announces itself to the first 4 participant ports of 127.0.0.1
      only, so two processes that both started late never discover each other.
@@ -200,7 +205,7 @@ FASTDDS_PROFILE = '''<?xml version="1.0" encoding="UTF-8"?>
     </participant>
   </profiles>
 </dds>
-'''
+"""
 
 
 def dds_environment(out, processes):
@@ -323,7 +328,7 @@ def run_ros(scn, args, out):
 
 
 def open_out(out_arg, name):
-    """The run folder (``--out`` or ``runs/<name>-<time>``) with ``logs/``; ROS logs go there."""
+    """Create the run folder (``--out`` or ``runs/<name>-<time>``) with ``logs/`` for ROS logs."""
     out = Path(out_arg) if out_arg else default_out(name)
     (out / 'logs').mkdir(parents=True, exist_ok=True)
     os.environ.setdefault('ROS_LOG_DIR', str((out / 'logs' / 'ros').resolve()))

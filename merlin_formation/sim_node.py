@@ -85,7 +85,8 @@ class SimNode(Node):
             pose = declare(self, f'{name}.initial_pose', [0.0, 0.0, 0.0],
                            f'initial [x, y, theta] of {name}', 'm, m, rad')
             if len(pose) != 3:
-                raise StartupError(f'sim: {name}.initial_pose = {list(pose)} must be [x, y, theta]')
+                raise StartupError(f'sim: {name}.initial_pose = {list(pose)} '
+                                   'must be [x, y, theta]')
             self.robots.append(Robot(name, [float(c) for c in pose]))
         self.by_name = {r.name: r for r in self.robots}
         qos = QoSProfile(depth=50)
@@ -283,7 +284,8 @@ class SimNode(Node):
             s = r.state._replace(t=self.t)
             if sxy or sth:
                 g = self.rng.gauss
-                s = s._replace(x=s.x + g(0.0, sxy), y=s.y + g(0.0, sxy), theta=s.theta + g(0.0, sth))
+                s = s._replace(x=s.x + g(0.0, sxy), y=s.y + g(0.0, sxy),
+                               theta=s.theta + g(0.0, sth))
             r.pub.publish(state_to_odom(s, r.odom))
         self.waiting_since = self.resent = time.monotonic()
         if self.k % max(1, int(round(1.0 / self.ts))) == 0:
@@ -302,7 +304,7 @@ class SimNode(Node):
 
 
 def compose(argv):
-    """The node for ``merlin compose``, with its own arguments ``argv``."""
+    """Create the node for ``merlin compose``, with its own arguments ``argv``."""
     return [SimNode(**node_options(argv))]
 
 

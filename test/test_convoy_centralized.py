@@ -1,4 +1,4 @@
-"""Centralized PMPC (Alg. 2): law (5.16)-(5.18), costate gradient (Thm 5.2), Armijo descent (5.36)."""
+"""Centralized PMPC (Alg. 2): law (5.16)-(5.18), costate gradient (Thm 5.2), Armijo (5.36)."""
 import math
 
 from merlin_convoy import centralized as C
@@ -10,7 +10,8 @@ import pytest
 def _start(N, r, seed=1, noise=0.2):
     rng = np.random.default_rng(seed)
     x, y, th = on_circle(np.sort(rng.uniform(0, 2 * math.pi, N)), r)
-    return (x + rng.normal(0, noise, N), y + rng.normal(0, noise, N), th + rng.normal(0, noise / 2, N))
+    return (x + rng.normal(0, noise, N), y + rng.normal(0, noise, N),
+            th + rng.normal(0, noise / 2, N))
 
 
 def test_law_on_a_balanced_circle_is_the_feed_forward_arc():
@@ -74,10 +75,11 @@ def test_gamma_is_checked(gamma, ok):
             C.check_gamma(gamma)
 
 
-@pytest.mark.parametrize('kw, msg', [({'t_f': 0.0}, 't_f must be > 0'),
-                                     ({'dt': 0.1, 't_f': 0.05}, 't_f must be >= dt'),
-                                     ({'balance_cost': 'x'}, 'balance_cost must be one of cos|gap'),
-                                     ({'weights': (1, 1, 1, 1)}, 'weights must be 5')])
+@pytest.mark.parametrize('kw, msg', [
+    ({'t_f': 0.0}, 't_f must be > 0'),
+    ({'dt': 0.1, 't_f': 0.05}, 't_f must be >= dt'),
+    ({'balance_cost': 'x'}, 'balance_cost must be one of cos|gap'),
+    ({'weights': (1, 1, 1, 1)}, 'weights must be 5')])
 def test_central_params_are_checked(kw, msg):
     with pytest.raises(ValueError, match=msg):
         C.CentralParams(**kw)

@@ -80,7 +80,8 @@ def test_steering_is_clipped_to_beta_max(beta_in, beta_out):
 @pytest.mark.parametrize('kw, msg', [
     ({'t_f': 0.005}, 't_f must be >= dt'), ({'dt': 0.0}, 'dt must be > 0'),
     ({'mu': -1.0}, 'mu must be > 0'), ({'beta_max': math.pi / 2}, 'beta_max must be < pi/2'),
-    ({'weights': (1, 2, 3)}, 'weights must be 5'), ({'weights': (1, 2, 3, 4, -1)}, 'weights must be 5'),
+    ({'weights': (1, 2, 3)}, 'weights must be 5'),
+    ({'weights': (1, 2, 3, 4, -1)}, 'weights must be 5'),
     ({'balance_cost': 'sin'}, 'balance_cost must be one of cos|gap'),
     ({'consensus': 'mean'}, 'consensus must be one of metropolis|scaled|none'),
     ({'target_prediction': 'kalman'}, 'target_prediction must be one of'),
@@ -106,8 +107,8 @@ def test_trajectory_cost_of_the_arc_equals_the_pmpc_cost(balance):
     v, b = 0.45, 0.08
     x, y, th = arc(OWN.x, OWN.y, OWN.theta, v, b, P.horizon, P.wheelbase)
     J = Dz.trajectory_cost(x + 1j * y, th, np.full(P.K, v), AHEAD, BEHIND, TARGET, P)
-    assert J == pytest.approx(float(Dz.cost_and_gradient(OWN, (v, b), AHEAD, BEHIND, TARGET, P)[0]),
-                              rel=1e-12)
+    assert J == pytest.approx(
+        float(Dz.cost_and_gradient(OWN, (v, b), AHEAD, BEHIND, TARGET, P)[0]), rel=1e-12)
 
 
 @pytest.mark.parametrize('bad', ['own', 'ahead', 'target'])

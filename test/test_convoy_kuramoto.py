@@ -1,4 +1,4 @@
-"""Cycle graph (5.3)-(5.4), Kuramoto (5.5), cosine-Kuramoto (5.7), Thm 5.1 and joining (Fig. 5.5)."""
+"""Cycle graph (5.3)-(5.4), Kuramoto (5.5), cosine-Kuramoto (5.7), Thm 5.1, joining (Fig. 5.5)."""
 import math
 
 from hypothesis import given, settings
@@ -86,7 +86,8 @@ def test_unordered_angles_are_refused():
         K.check_ordered([0.0, 3.0, 1.0, 5.0])
 
 
-@pytest.mark.parametrize('kw, msg', [({'K': 0.0}, 'K must be > 0'), ({'dt': -0.01}, 'dt must be > 0'),
+@pytest.mark.parametrize('kw, msg', [({'K': 0.0}, 'K must be > 0'),
+                                     ({'dt': -0.01}, 'dt must be > 0'),
                                      ({'steps': 1.5}, 'steps must be an integer')])
 def test_deploy_refuses_bad_parameters(kw, msg):
     with pytest.raises(ValueError, match=msg):

@@ -9,7 +9,8 @@ from scipy.integrate import solve_ivp
 
 def test_schedule_is_piecewise_linear_with_radius_floor():
     sch = M.Schedule(c0=(1.0, 2.0), r0=3.0, r_min=1.0, phases=(
-        M.Phase(0.0, (0.5, 0.0), -0.5), M.Phase(2.0, (0.0, -1.0), 0.0), M.Phase(4.0, (0, 0), -1.0)))
+        M.Phase(0.0, (0.5, 0.0), -0.5), M.Phase(2.0, (0.0, -1.0), 0.0),
+        M.Phase(4.0, (0, 0), -1.0)))
     assert np.allclose(sch.c(1.0), [1.5, 2.0])
     assert np.allclose(sch.c(3.0), [2.0, 1.0])
     assert sch.r(2.0) == pytest.approx(2.0)
@@ -46,7 +47,8 @@ def test_arc_matches_numerical_integration_of_5_15(v, beta):
 def test_phi_functions_match_quadrature():
     from scipy.integrate import quad
     for a in (0.0, 1e-5, 1e-4, 5e-3, 0.02, 1.0, -2.0):
-        e1 = complex(quad(lambda s: math.cos(a * s), 0, 1)[0], quad(lambda s: math.sin(a * s), 0, 1)[0])
+        e1 = complex(quad(lambda s: math.cos(a * s), 0, 1)[0],
+                     quad(lambda s: math.sin(a * s), 0, 1)[0])
         e2 = complex(quad(lambda s: s * math.cos(a * s), 0, 1)[0],
                      quad(lambda s: s * math.sin(a * s), 0, 1)[0])
         assert abs(M.phi1(np.array([a]))[0] - e1) < 1e-12

@@ -17,7 +17,7 @@ DEG = math.pi / 180
 
 def run(N, duration=20.0, seed=0, **variants):
     return off.simulate(off.ConvoyConfig(N=N, duration=duration, seed=seed,
-                                     params=AgentParams(**variants)))
+                                         params=AgentParams(**variants)))
 
 
 def test_finding_1_sum_of_cosines_is_not_minimised_by_equal_gaps_for_N_4():
@@ -68,7 +68,7 @@ def test_finding_2_metropolis_consensus_slows_the_gap_cost():
 
 
 @pytest.mark.parametrize('N, consensus, t_end', [(4, 'none', 15.0), (4, 'scaled', 25.0),
-                                                  (8, 'none', 15.0)])
+                                                 (8, 'none', 15.0)])
 def test_corrected_gap_cost_balances(N, consensus, t_end):
     s = run(N, duration=t_end, seed=1, balance_cost='gap', consensus=consensus)
     assert s.spacing_error[0] > 30 * DEG
@@ -120,8 +120,8 @@ def test_experiment_5_6_with_5_hz_messages():
 
 
 def test_centralized_law_offline_keeps_a_balanced_circle():
-    cfg = off.ConvoyConfig(N=4, duration=5.0, strategy='centralized', angles=(0.0, 1.5, 3.1, 4.7),
-                         gamma=(0.6, 0.1, 2.0, 0.2))
+    cfg = off.ConvoyConfig(N=4, duration=5.0, strategy='centralized',
+                           angles=(0.0, 1.5, 3.1, 4.7), gamma=(0.6, 0.1, 2.0, 0.2))
     s = off.simulate(cfg)
     assert np.abs(s.radial_error).max() < 0.02
     assert s.spacing_error[-1] < 0.5 * s.spacing_error[0]      # the K term re-spreads (5.17)

@@ -37,7 +37,8 @@ def test_v_formation_is_the_issue_s_main_job():
 
 @pytest.mark.parametrize('key,fqn,match', [
     ('/**/follower', '/merlin2/follower', True), ('/**/follower', '/follower', True),
-    ('/merlin2/follower', '/merlin2/follower', True), ('/merlin3/follower', '/merlin2/follower', False),
+    ('/merlin2/follower', '/merlin2/follower', True),
+    ('/merlin3/follower', '/merlin2/follower', False),
     ('follower', '/merlin2/follower', False), ('follower', '/follower', True),
     ('/**', '/a/b', True), ('/*/follower', '/merlin2/follower', True),
     ('/*/follower', '/a/b/follower', False)])
@@ -66,7 +67,8 @@ def test_node_list_one_process_per_node_with_the_right_wiring():
     fol = next(s for s in specs if s.executable == 'follower')
     args = fol.ros_args('f.yaml')
     # lockstep: followers and buffers compute from stamps, no /clock (docs/lockstep.md)
-    assert args[:3] == ['--ros-args', '-r', '__node:=follower'] and 'use_sim_time:=true' not in args
+    assert (args[:3] == ['--ros-args', '-r', '__node:=follower']
+            and 'use_sim_time:=true' not in args)
     assert dict(fol.parameters) == {'lockstep': True, 'leader_acked': True}
     assert dict(buf.parameters) == {'lockstep': True}
     assert 'use_sim_time:=true' not in sim.ros_args('f.yaml')
@@ -102,7 +104,8 @@ def test_composed_specs_keep_each_link_in_one_process_and_every_node():
 
 
 @pytest.mark.parametrize('argv,needle', [
-    ([], 'give one --node'), (['follower'], 'give one --node'), (['--node'], 'needs an EXECUTABLE'),
+    ([], 'give one --node'), (['follower'], 'give one --node'),
+    (['--node'], 'needs an EXECUTABLE'),
     (['--node', 'tune'], 'not composable')])
 def test_compose_refuses_bad_arguments(argv, needle):
     from merlin.compose import parse
@@ -133,7 +136,7 @@ def test_grouped_delay_buffers_share_one_process_with_one_link_each():
         assert [a for a in rest if a.startswith('__node:=')] == ['__node:=delay_buffer']
         links += got
     assert ('/merlin4', '/merlin3/odom', '/merlin4/leader/odom') in links and len(links) == 4
-    sim = next(s for s in specs if s.executable == 'sim')
+    assert any(s.executable == 'sim' for s in specs)
     assert all(dict(b.parameters) == {'lockstep': True} for b in buffers)
     assert len(specs) == len(S.node_specs(scn)) - 2
 

@@ -6,9 +6,9 @@ params file and the signal shutdown are all handled in
 :func:`merlin.ros_util.run`, so every node gets the same behaviour.
 """
 import os
-import select
 import signal
 import subprocess
+import threading
 import time
 
 import pytest
@@ -118,20 +118,23 @@ def _start_and_stop(sig):
     proc = subprocess.Popen(merlin_cmd('follower', '--ros-args', '-r', '__ns:=/merlin2'),
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                             stdin=subprocess.DEVNULL, env=dict(os.environ))
-    seen = ''
+    lines = []
+    # a thread reads the pipe: select() on it would miss lines already in Python's buffer
+    reader = threading.Thread(target=lambda: lines.extend(proc.stdout), daemon=True)
+    reader.start()
     try:
         end = time.monotonic() + 60
-        while 'certified for delays' not in seen:       # its last start-up line
-            assert time.monotonic() < end and proc.poll() is None, seen
-            if select.select([proc.stdout], [], [], 1.0)[0]:
-                seen += proc.stdout.readline()
+        while not any('certified for delays' in ln for ln in list(lines)):  # last start line
+            assert time.monotonic() < end and proc.poll() is None, ''.join(lines)
+            time.sleep(0.05)
         proc.send_signal(sig)
-        rest, _ = proc.communicate(timeout=30)
+        proc.wait(timeout=30)
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
-    return proc.returncode, seen + rest
+        reader.join(10)
+    return proc.returncode, ''.join(lines)
 
 
 @pytest.mark.ros
