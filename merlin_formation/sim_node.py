@@ -185,8 +185,9 @@ class SimNode(Node):
         missing = self.answers.missing()
         self.counts['lockstep_timeouts'] += 1
         who = ', '.join(f'{name} ({self.controllers_of(name)})' for name in missing)
+        waited = time.monotonic() - self.waiting_since
         text = (f'lockstep step {self.k} (t = {self.t:.3f} s): no answer within {limit} s '
-                f'from {who}')
+                f'from {who} (waited {waited:.2f} s since the step went out)')
         for name in missing:
             r = self.by_name[name]
             r.timeouts += 1

@@ -232,11 +232,10 @@ def test_a_silent_controller_fails_the_run_naming_it_and_the_step(tmp_path):
                   r'[^\n]*merlin4 \(published by /merlin4/follower\)', err)
     assert m, run.explain('the failure does not name the node and the step')
     assert 5.0 <= float(m.group(2)) <= 60.0
-    # the sim's log line says when it gave up (ROS log stamps are wall seconds)
-    line = next(ln for ln in (run.out / 'logs' / 'sim.log').read_text().splitlines()
-                if '[ERROR]' in ln and 'no answer within' in ln)
-    detected = float(re.search(r'\[(\d+\.\d+)\]', line).group(1))
-    assert detected - frozen['wall'] <= timeout + 1.0, (detected - frozen['wall'])
+    # the sim gave up lockstep_timeout (+ at most 1 s) after the step went out, and it
+    # went out after the follower's last answer
+    waited = float(re.search(r'waited ([\d.]+) s since the step went out', err).group(1))
+    assert timeout <= waited <= timeout + 1.0, waited
     assert '--- log of merlin4_follower' in err              # its log tail is shown
     end = time.monotonic() + 10
     while time.monotonic() < end and any(alive(p) for p in kids):
