@@ -20,6 +20,7 @@ import math
 import os
 import sys
 
+from merlin.argv import join_negative_values, strip_ros_args
 from merlin_convoy import graph as G
 from merlin_convoy import readiness as R
 import numpy as np
@@ -96,38 +97,6 @@ def build_parser():
                         f'{",".join(f"{t:g}" for t in PLOT_HORIZONS)}; --horizon is added)')
     p.add_argument('--quiet', action='store_true', help='no progress lines on stderr')
     return p
-
-
-def _join_negative_values(argv, parser):
-    """``--offset-angle -1e-3`` -> ``--offset-angle=-1e-3`` (argparse would read an option)."""
-    out, i = [], 0
-    while i < len(argv):
-        a = argv[i]
-        if a in parser.value_options and i + 1 < len(argv) and argv[i + 1].startswith('-'):
-            try:
-                float(argv[i + 1])
-            except ValueError:
-                pass
-            else:
-                out.append(f'{a}={argv[i + 1]}')
-                i += 2
-                continue
-        out.append(a)
-        i += 1
-    return out
-
-
-def _strip_ros_args(argv):
-    """Drop ``--ros-args ... [--]`` (``ros2 run`` may pass them; this is not a node)."""
-    out, skip = [], False
-    for a in argv:
-        if a == '--ros-args':
-            skip = True
-        elif skip and a == '--':
-            skip = False
-        elif not skip:
-            out.append(a)
-    return out
 
 
 _OPTION = {'n_followers': '--followers', 'radius': '--radius', 'wheelbase': '--wheelbase',
@@ -387,11 +356,11 @@ def make_plots(directory, prob, rep, horizons=PLOT_HORIZONS, max_iter=200):
 
 def main(args=None):
     """Entry point; ``args`` is a full argv (program name first), default ``sys.argv``."""
-    argv = _strip_ros_args(list(sys.argv if args is None else args)[1:])
+    argv = strip_ros_args(list(sys.argv if args is None else args)[1:])
     want_json = '--json' in argv
     try:
         parser = build_parser()
-        ns = parser.parse_args(_join_negative_values(argv, parser))
+        ns = parser.parse_args(join_negative_values(argv, parser))
         prob = _problem(ns)
         progress = None if ns.quiet else (lambda line: sys.stderr.write(line + '\n'))
         rep = analyse(prob, restarts=ns.restarts, seed=ns.seed, max_iter=ns.max_iter,

@@ -21,6 +21,7 @@ import math
 import os
 import sys
 
+from merlin.argv import join_negative_values, strip_ros_args
 from merlin_formation import closed_loop as CL
 from merlin_formation import gains
 from merlin_formation import stability as S
@@ -572,51 +573,13 @@ def _validate_closed_loop(ns, T):
     return ('optimize' if ns.optimize else 'closed_loop'), vals, T
 
 
-def _join_negative_values(argv, parser):
-    """
-    ``--d -1e-3`` -> ``--d=-1e-3``.
-
-    argparse takes only ``-1`` / ``-0.5``-like tokens for negative numbers;
-    ``-1e-3``, ``-inf`` or ``-nan`` after an option would be read as an
-    unknown option ("expected one argument").
-    """
-    out, i = [], 0
-    while i < len(argv):
-        a = argv[i]
-        if a in parser.value_options and i + 1 < len(argv) and argv[i + 1].startswith('-'):
-            try:
-                float(argv[i + 1])
-            except ValueError:
-                pass
-            else:
-                out.append(f'{a}={argv[i + 1]}')
-                i += 2
-                continue
-        out.append(a)
-        i += 1
-    return out
-
-
-def _strip_ros_args(argv):
-    """Drop ``--ros-args ... [--]`` (``ros2 run`` may pass them; this is not a node)."""
-    out, skip = [], False
-    for a in argv:
-        if a == '--ros-args':
-            skip = True
-        elif skip and a == '--':
-            skip = False
-        elif not skip:
-            out.append(a)
-    return out
-
-
 def main(args=None):
     """Entry point; ``args`` is a full argv (program name first), default ``sys.argv``."""
-    argv = _strip_ros_args(list(sys.argv if args is None else args)[1:])
+    argv = strip_ros_args(list(sys.argv if args is None else args)[1:])
     want_json = '--json' in argv
     try:
         parser = build_parser()
-        ns = parser.parse_args(_join_negative_values(argv, parser))
+        ns = parser.parse_args(join_negative_values(argv, parser))
         mode, vals, T = _validate(ns)
         if mode == 'closed_loop':
             rep = closed_loop(vals, T)
