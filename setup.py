@@ -26,12 +26,14 @@ PACKAGE = 'merlin'
 # name -> 'module:function'.  Every entry is a ``main(args=None)``.
 EXECUTABLES = {
     # merlin_formation (Ch. 3)
+    # merlin.sim (what every controller plugs into)
+    'sim': 'merlin.sim.sim_node:main',
+    'scenario': 'merlin.sim.runner:main',
+    # merlin_formation (Ch. 3)
     'follower': 'merlin_formation.follower_node:main',
     'delay_buffer': 'merlin_formation.delay_buffer_node:main',
-    'sim': 'merlin_formation.sim_node:main',
     'leader': 'merlin_formation.leader_node:main',
     'monitor': 'merlin_formation.monitor_node:main',
-    'scenario': 'merlin_formation.scenario_runner:main',
     'tune': 'merlin_formation.tune:main',
     'compose': 'merlin.compose:main',  # several nodes in one process (merlin scenario --compose)
     'echo': 'merlin.echo:main',  # ros2 topic echo stand-in for venvs without ros2cli
@@ -41,8 +43,19 @@ EXECUTABLES = {
     'bridge': 'merlin_bridge.bridge_node:main',
     'robot_emulator': 'merlin_bridge.emulator_node:main',
     'hil': 'merlin_bridge.hil:main',  # follower through bridge + emulator vs the offline sim
-    # merlin_convoy (Ch. 4 readiness)
+    # merlin_convoy (Ch. 4 readiness, Ch. 5 convoy)
     'readiness': 'merlin_convoy.readiness_cli:main',
+    'convoy_agent': 'merlin_convoy.agent_node:main',
+    'target': 'merlin_convoy.target_node:main',
+    'convoy_monitor': 'merlin_convoy.monitor_node:main',
+    'convoy_plan': 'merlin_convoy.plan_cli:main',
+}
+
+#: The controllers ``merlin scenario`` runs (``merlin_scenario.controller`` of a
+#: scenario file), each a plug-in module (see ``merlin/sim/scenario.py``).
+CONTROLLERS = {
+    'formation': 'merlin_formation.scenario_plugin',
+    'convoy': 'merlin_convoy.scenario_plugin',
 }
 
 #: ``setup.py install`` / ``setup.py develop`` run directly (colcon, bloom): the
@@ -77,6 +90,8 @@ setup(
     tests_require=['pytest'],
     entry_points={
         'merlin.executables': [f'{name} = {target}' for name, target in EXECUTABLES.items()],
+        'merlin.scenario_controllers': [f'{name} = {target}'
+                                        for name, target in CONTROLLERS.items()],
         'console_scripts': ['merlin = merlin.cli:main'] + (
             [f'{name} = {target}' for name, target in EXECUTABLES.items()]
             if _INSTALLS_INTO_LIB_MERLIN else []),

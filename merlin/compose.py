@@ -11,17 +11,30 @@ Each ``--node EXECUTABLE ARGS...`` is one node with its own arguments (its
 function.  All nodes share one ``SingleThreadedExecutor``.  ``merlin
 scenario --compose N`` uses it to run a large formation on few cores.
 """
+import importlib
 import sys
 
+from merlin.cli import executables
 from merlin.ros_util import run
 
-COMPOSABLE = {
-    'follower': 'merlin_formation.follower_node',
-    'delay_buffer': 'merlin_formation.delay_buffer_node',
-    'sim': 'merlin_formation.sim_node',
-    'leader': 'merlin_formation.leader_node',
-    'monitor': 'merlin_formation.monitor_node',
-}
+
+def composable(name):
+    """
+    Return the module of executable ``name`` if it has ``compose(argv)``, else ``None``.
+
+    Any installed executable (the ``merlin.executables`` entry points) whose
+    module defines ``compose`` can be composed: sim, follower, delay_buffer,
+    leader, monitor, convoy_agent, target, convoy_monitor.
+    """
+    ep = executables().get(name)
+    if ep is None:
+        return None
+    module = ep.value.partition(':')[0]
+    try:
+        return module if callable(getattr(importlib.import_module(module), 'compose', None)) \
+            else None
+    except ImportError:
+        return None
 
 
 def parse(argv):
@@ -37,8 +50,9 @@ def parse(argv):
         if a == '--node':
             out.append(None)
         elif out[-1] is None:
-            if a not in COMPOSABLE:
-                raise ValueError(f"--node {a}: not composable (one of {', '.join(COMPOSABLE)})")
+            if composable(a) is None:
+                raise ValueError(f'--node {a}: not composable (not a merlin executable whose '
+                                 'module has compose(argv), such as follower or sim)')
             out[-1] = (a, [])
         else:
             out[-1][1].append(a)
@@ -54,12 +68,11 @@ def main(args=None):
     except ValueError as exc:
         sys.stderr.write(f'merlin compose: {exc}\n')
         return 2
-    import importlib
 
     def factory():
         made = []
         for exe, node_argv in nodes:
-            made += importlib.import_module(COMPOSABLE[exe]).compose(node_argv)
+            made += importlib.import_module(composable(exe)).compose(node_argv)
         return made
     return run(factory, ['compose'])
 

@@ -12,7 +12,7 @@ import socket
 import sys
 import threading
 
-from merlin_formation.model import State
+from merlin.sim.model import State
 
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange,
                                 ParameterDescriptor, SetParametersResult)

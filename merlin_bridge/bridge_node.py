@@ -27,12 +27,12 @@ The logic lives in :mod:`merlin_bridge.station` and the codec in
 from geometry_msgs.msg import TwistStamped
 
 from merlin.ros_util import now_sec, run, stamp_to_sec, state_to_odom
+from merlin.sim.model import State
 from merlin_bridge import params
 from merlin_bridge.protocol import (CommandFrame, EstopFrame, from_us, HeartbeatFrame, LinkMonitor,
                                     ProtocolError, StateFlags, StateFrame, to_us)
 from merlin_bridge.ros_link import Endpoint
 from merlin_bridge.station import ESTOP, HEARTBEAT, Station, STOP
-from merlin_formation.model import State
 
 from nav_msgs.msg import Odometry
 from rclpy.node import Node

@@ -2,7 +2,7 @@
 A MERLIN robot in software: the model behind the ``robot_emulator`` node.
 
 Pure (no ROS, no sockets).  The robot follows the car-like kinematics
-(2.20) exactly between events (:func:`merlin_formation.model.step` is
+(2.20) exactly between events (:func:`merlin.sim.model.step` is
 closed-form for held inputs), applies every command on arrival, clamped to
 the actuator limits (3.5), and behaves like MOS on the safety side:
 
@@ -18,9 +18,9 @@ as a STATE frame.
 """
 from typing import NamedTuple
 
+from merlin.sim.model import saturate, State, step, yaw_rate
 from merlin_bridge.protocol import (CommandFrame, EstopFrame, HeartbeatFrame, LinkMonitor,
                                     StateFlags)
-from merlin_formation.model import saturate, State, step, yaw_rate
 
 
 class Sample(NamedTuple):
@@ -37,7 +37,7 @@ class RobotModel:
 
     Parameters
     ----------
-    limits : merlin_formation.model.Limits
+    limits : merlin.sim.model.Limits
     link_timeout : float
         [s] see the module docstring.
     t0 : float

@@ -92,8 +92,8 @@ def sim_sections(doc):
     ``/**`` or ``/**/*``, which every node reads.
     """
     return [k for k, v in doc.items()
-            if k != S.META and isinstance(v, dict) and S._key_matches(str(k), '/sim')
-            and not S._key_matches(str(k), '/hil_probe/follower')]
+            if k != S.META and isinstance(v, dict) and S.key_matches(str(k), '/sim')
+            and not S.key_matches(str(k), '/hil_probe/follower')]
 
 
 def plan(scn, robots, transport, rate, summary_file, key_file=''):
@@ -256,7 +256,7 @@ def run_hil(scn, robots, a, out):
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
 
-    from merlin_formation.scenario_runner import Processes, dds_environment, log
+    from merlin.sim.runner import Processes, dds_environment, log
 
     summary_file = out / 'summary.json'
     doc, emulators, bridge_spec, others, sim, expect = plan(
@@ -349,7 +349,8 @@ def main(args=None):
     a = parse_args(argv)
     from merlin_bridge.protocol import load_key
     from merlin_formation.offline import simulate
-    from merlin_formation.scenario_runner import check, guarded, log, open_out
+    from merlin.sim.runner import guarded, log, open_out
+    from merlin_formation.scenario_plugin import check
     try:
         scn = S.load(a.scenario)
         check(scn)

@@ -9,9 +9,9 @@ through :func:`merlin.ros_util.declare`.
 """
 import math
 
+from merlin.sim.model import Limits
 from merlin_bridge.protocol import check_robot_id
 from merlin_bridge.transport import check_transport_params
-from merlin_formation.model import Limits
 
 _LINK = {
     'bind_address': ('0.0.0.0', 'local address to receive on (udp)', None, None, None),

@@ -9,8 +9,8 @@ seconds on the node's clock).
 import math
 from typing import NamedTuple
 
+from merlin.sim.model import saturate, steering_from_yaw_rate
 from merlin_bridge.protocol import CommandFlags
-from merlin_formation.model import saturate, steering_from_yaw_rate
 
 
 class Command(NamedTuple):
@@ -30,7 +30,7 @@ class Station:
 
     Parameters
     ----------
-    limits : merlin_formation.model.Limits
+    limits : merlin.sim.model.Limits
         Wheelbase ``l`` and the actuator limits (3.5).
     cmd_timeout : float
         [s] after the last accepted ``cmd_vel``, the watchdog sends stops.

@@ -32,7 +32,7 @@ import math
 import random
 from typing import Optional
 
-from merlin.lockstep import step_time
+from merlin.sim.lockstep import step_time
 from merlin_formation import gains as G
 from merlin_formation.control import Follower, FollowerConfig, Gains
 from merlin_formation.delay import DelayConfig, DelayLine

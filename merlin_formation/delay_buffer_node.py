@@ -29,10 +29,10 @@ import sys
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PointStamped
-from merlin.lockstep import ACK_SUFFIX, next_step_ns, stamp_ns, step_ns
 from merlin.ros_util import (declare_table, diag_array, diag_status, lockstep_qos, node_options,
                              now_sec, run, set_result, SimTimeCheck, stamp_to_sec, StartupError,
                              updated)
+from merlin.sim.lockstep import ACK_SUFFIX, next_step_ns, stamp_ns, step_ns
 from merlin_formation import params as P
 from merlin_formation.delay import DelayLine
 from nav_msgs.msg import Odometry

@@ -48,9 +48,9 @@ import time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PointStamped
 from geometry_msgs.msg import TwistStamped
-from merlin.lockstep import ACK_SUFFIX, AckedInput, DirectInput, stamp_ns, StepGate, WATCHDOG
 from merlin.ros_util import (declare_table, DiagReport, fill_cmd, lockstep_qos, node_options,
                              now_sec, odom_to_state, run, set_result, StartupError, updated)
+from merlin.sim.lockstep import ACK_SUFFIX, AckedInput, DirectInput, stamp_ns, StepGate, WATCHDOG
 from merlin_formation import params as P
 from merlin_formation.control import Follower
 from merlin_formation.monitoring import (desired_position, Every, frame_prefix, VALUE_NAMES,

@@ -17,9 +17,9 @@ import os
 import sys
 
 from diagnostic_msgs.msg import DiagnosticArray
-from merlin.lockstep import OBSERVED_TOPIC, ObserverProgress, stamp_ns
 from merlin.ros_util import (declare_table, diag_values, node_options, odom_to_state,
                              refuse_live_changes, run, SimTimeCheck, stamp_to_sec, StartupError)
+from merlin.sim.lockstep import OBSERVED_TOPIC, ObserverProgress, stamp_ns
 from merlin_formation import params as P
 from merlin_formation.history import StateHistory
 from merlin_formation.model import formation_outputs

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import random
 from typing import Dict
 
-from merlin.lockstep import step_time
+from merlin.sim.lockstep import step_time
 from merlin_formation.control import Follower
 from merlin_formation.delay import DelayLine
 from merlin_formation.model import formation_outputs, saturate, State, step

@@ -1,116 +1,27 @@
 """
-Scenario files: one YAML that is both a ROS 2 params file and a scenario.
+The formation's scenarios (Ch. 3): a leader, links and followers.
 
-A scenario file is an ordinary ``--params-file`` for every node (keys like
-``/**/follower`` or ``/merlin2/follower`` with ``ros__parameters``) plus a
-``merlin_scenario`` entry, which no node is named after, that says which
-robots exist, who follows whom, how long to run and when the formation has
-settled.  From it this module derives, without ROS or ``launch``:
-
-* the validated library configs (:func:`load`), used by the offline simulator
-  and to refuse bad files before any process starts, and
-* the node list (:func:`node_specs`), used by the ``scenario`` runner and by
-  ``launch/scenario.launch.py`` alike.
+The scenario file format and what every controller shares live in
+:mod:`merlin.sim.scenario`; this module turns a formation file
+(``controller: formation``, the default) into its validated library configs
+(:func:`from_doc`, :func:`load`), used by the offline simulator and to refuse
+bad files before any process starts, and into its node list
+(:func:`node_specs`), used by ``merlin scenario`` and by
+``launch/scenario.launch.py`` alike.  The plug-in functions that
+``merlin scenario`` calls are in :mod:`merlin_formation.scenario_plugin`.
 """
 from dataclasses import dataclass, field
-import fnmatch
-import os
 from pathlib import Path
-import sys
 from typing import Dict, List, Optional, Tuple
 
+from merlin.sim.scenario import (  # noqa: F401 - the shared file format, re-exported
+    composed, config_dir, key_matches, list_scenarios, META, meta_of, node_params, NodeSpec,
+    number, read, resolve, ScenarioError, unknown_keys)
 from merlin_formation import params as P
 from merlin_formation.control import FollowerConfig
 from merlin_formation.delay import DelayConfig
 from merlin_formation.model import Limits
 from merlin_formation.paths import LeaderPath
-import yaml
-
-META = 'merlin_scenario'
-
-
-class ScenarioError(ValueError):
-    """A scenario file is unusable; the message names the file, key and bound."""
-
-
-def config_dir():
-    """Where the shipped scenario files live (ROS share dir, venv share dir or source)."""
-    candidates = []
-    try:
-        from ament_index_python.packages import get_package_share_directory
-        candidates.append(Path(get_package_share_directory('merlin')) / 'config')
-    except Exception:  # noqa: BLE001 - not a ROS install, or merlin not in the index
-        pass
-    candidates.append(Path(sys.prefix) / 'share' / 'merlin' / 'config')
-    candidates.append(Path(__file__).resolve().parent.parent / 'config')
-    for c in candidates:
-        if c.is_dir() and any(c.glob('*.yaml')):
-            return c
-    return candidates[-1]
-
-
-def list_scenarios():
-    """``{name: description}`` of the shipped scenario files."""
-    out = {}
-    for f in sorted(config_dir().glob('*.yaml')):
-        try:
-            doc = yaml.safe_load(f.read_text())
-        except yaml.YAMLError:
-            continue
-        if isinstance(doc, dict) and META in doc:
-            out[f.stem] = (doc[META].get('ros__parameters') or {}).get('description', '')
-    return out
-
-
-def resolve(name_or_path):
-    """Path of a scenario given by shipped name (``v_formation``) or file path."""
-    p = Path(name_or_path)
-    if p.suffix in ('.yaml', '.yml') or os.sep in str(name_or_path):
-        if not p.is_file():
-            raise ScenarioError(f'scenario file {name_or_path} does not exist')
-        return p.resolve()
-    f = config_dir() / f'{name_or_path}.yaml'
-    if not f.is_file():
-        names = ', '.join(list_scenarios()) or 'none found'
-        raise ScenarioError(f"no scenario named '{name_or_path}' (shipped: {names})")
-    return f
-
-
-def _key_matches(key, fqn):
-    """Match a params-file key to a node name as rcl does (``/**``, ``/*``, exact)."""
-    key = key if key.startswith('/') else '/' + key
-    if key == fqn:
-        return True
-    if '*' not in key:
-        return False
-    if key == '/**':
-        return True
-    if key.startswith('/**/'):
-        tail = key[4:]
-        return fnmatch.fnmatchcase(fqn.rsplit('/', 1)[-1], tail) or \
-            fnmatch.fnmatchcase(fqn, '/*/' + tail) or fnmatch.fnmatchcase(fqn, '/' + tail)
-    return fnmatch.fnmatchcase(fqn, key) and fqn.count('/') == key.count('/')
-
-
-def _flatten(d, prefix=''):
-    out = {}
-    for k, v in d.items():
-        if isinstance(v, dict):
-            out.update(_flatten(v, f'{prefix}{k}.'))
-        else:
-            out[f'{prefix}{k}'] = v
-    return out
-
-
-def node_params(doc, fqn):
-    """Parameters a node with fully qualified name ``fqn`` gets from ``doc`` (file order)."""
-    out = {}
-    for key, body in doc.items():
-        if key == META or not isinstance(body, dict):
-            continue
-        if _key_matches(str(key), fqn):
-            out.update(_flatten(body.get('ros__parameters') or {}))
-    return out
 
 
 @dataclass
@@ -139,29 +50,33 @@ class Scenario:
     noise_seed: int = 0
     cmd_timeout: float = 0.5
     doc: dict = field(default_factory=dict, repr=False)
+    params_file: Optional[Path] = None      # what the nodes load; None: ``path``
+
+    def __post_init__(self):
+        if self.params_file is None:
+            self.params_file = self.path
+
+    @property
+    def controller(self):
+        """Return the plug-in module that ``merlin scenario`` calls (:mod:`.scenario_plugin`)."""
+        from merlin_formation import scenario_plugin
+        return scenario_plugin
 
     def link_of(self, follower):
         return next(lk for lk in self.links if lk.follower == follower)
 
 
-def _num(meta, key, default, fname, low=0.0):
-    v = meta.get(key, default)
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not v >= low:
-        raise ScenarioError(f'{fname}: {META}.{key} = {v!r} must be a number >= {low}')
-    return float(v)
-
-
 def load(name_or_path):
-    """Read, merge and validate a scenario; raise :class:`ScenarioError` naming the problem."""
-    path = resolve(name_or_path)
+    """Read, merge and validate a formation scenario; :class:`ScenarioError` names the problem."""
+    path, doc = read(name_or_path)
+    return from_doc(doc, path)
+
+
+def from_doc(doc, path):
+    """Validate the formation scenario ``doc`` read from ``path`` (its :class:`Scenario`)."""
+    path = Path(path)
     fname = path.name
-    try:
-        doc = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as exc:
-        raise ScenarioError(f'{fname}: not valid YAML: {exc}') from None
-    if not isinstance(doc, dict) or META not in doc:
-        raise ScenarioError(f'{fname}: no {META} entry; see config/v_formation.yaml')
-    meta = doc[META].get('ros__parameters') or {}
+    meta = meta_of(doc)
     try:
         sim = node_params(doc, '/sim')
         robots = list(sim.get('robots') or [])
@@ -202,8 +117,8 @@ def load(name_or_path):
         _check_tree(fname, leader, links)
         return Scenario(
             name=path.stem, path=path, description=str(meta.get('description', '')),
-            duration=_num(meta, 'duration', 60.0, fname, low=ts),
-            settle_time=_num(meta, 'settle_time', 20.0, fname),
+            duration=number(meta, 'duration', 60.0, fname, low=ts),
+            settle_time=number(meta, 'settle_time', 20.0, fname),
             ts=ts, robots=robots, initial=initial, leader=leader, leader_path=path_cfg,
             links=links, followers=followers, limits=limits,
             noise=(float(sim.get('noise_xy', 0.0)), float(sim.get('noise_theta', 0.0))),
@@ -218,54 +133,15 @@ def load(name_or_path):
 #: The parameters each node that a scenario starts declares (the tables of params.py).
 NODE_TABLES = {'follower': P.FOLLOWER, 'delay_buffer': P.DELAY_BUFFER, 'sim': P.SIM,
                'leader': P.LEADER, 'monitor': P.MONITOR}
-#: Declared by rcl itself on every node.
-RCL_PARAMS = ('use_sim_time',)
 #: The keys of the ``merlin_scenario`` entry.
-META_KEYS = ('description', 'duration', 'settle_time', 'leader', 'links', 'delay_buffers')
-
-
-def _known(node, robots):
-    """Names a node declares; ``node = None``: any scenario node (a shared section)."""
-    tables = NODE_TABLES.values() if node is None else [NODE_TABLES[node]]
-    names = {p.name for t in tables for p in t} | set(RCL_PARAMS)
-    if node in (None, 'sim'):
-        names |= {f'{r}.initial_pose' for r in robots}       # declared per listed robot
-    return names
-
-
-def _unknown(fname, where, key, known):
-    import difflib
-    close = difflib.get_close_matches(key, sorted(known), n=1)
-    hint = f" (did you mean '{close[0]}'?)" if close else ''
-    return ScenarioError(f"{fname}: {where}: unknown parameter '{key}'{hint}")
+META_KEYS = ('controller', 'description', 'duration', 'settle_time', 'leader', 'links',
+             'delay_buffers')
 
 
 def check_keys(doc, fname, robots):
-    """
-    Refuse keys that no node of the scenario declares, with a "did you mean" hint.
-
-    A section for a known node (``/**/follower``, ``/merlin2/delay_buffer``,
-    ...) may only set that node's parameters (:data:`NODE_TABLES`, rcl's
-    ``use_sim_time`` and, for ``sim``, ``<robot>.initial_pose`` of a listed
-    robot); a shared section (``/**``, ``/**/*``) those of any scenario
-    node.  Sections of other nodes (a bridge, ...) are not checked.
-    """
-    meta = doc[META].get('ros__parameters') or {}
-    for key in meta:
-        if key not in META_KEYS:
-            raise _unknown(fname, META, key, META_KEYS)
-    for key, body in doc.items():
-        if key == META or not isinstance(body, dict):
-            continue
-        node = str(key).rstrip('/').rsplit('/', 1)[-1]
-        if '*' in node:
-            node = None
-        elif node not in NODE_TABLES:
-            continue
-        known = _known(node, robots)
-        for name in _flatten(body.get('ros__parameters') or {}):
-            if name not in known:
-                raise _unknown(fname, key, name, known)
+    """Refuse keys that no node of the scenario declares (see :func:`unknown_keys`)."""
+    unknown_keys(doc, fname, robots, {n: [p.name for p in t] for n, t in NODE_TABLES.items()},
+                 META_KEYS)
 
 
 def _check_tree(fname, root, links):
@@ -294,56 +170,6 @@ def order(scn):
                 done.add(f)
                 pending.remove(f)
     return out
-
-
-@dataclass(frozen=True)
-class NodeSpec:
-    """One process to start: ``ros2 run merlin <executable>`` with these arguments."""
-
-    executable: str
-    name: str
-    namespace: str
-    remappings: Tuple[Tuple[str, str], ...] = ()
-    parameters: Tuple[Tuple[str, object], ...] = ()
-    arguments: Tuple[str, ...] = ()      # program arguments before --ros-args
-    nodes: int = 1                       # nodes in the process (delay_buffer --link ...)
-    label: str = ''                      # log name, when namespace + name do not tell
-    sim_time: bool = True                # run on /clock (use_sim_time)
-
-    def ros_args(self, params_file, use_sim_time=True):
-        """
-        Arguments, then ``--ros-args ...``; the simulator itself never uses sim time.
-
-        A ``compose`` spec holds its node specs in ``arguments``; its
-        arguments are ``--node EXECUTABLE ARGS...`` for each of them.
-        """
-        if self.executable == 'compose':
-            return [
-                a for spec in self.arguments
-                for a in ['--node', spec.executable] + spec.ros_args(params_file, use_sim_time)]
-        use_sim_time = use_sim_time and self.sim_time and self.executable != 'sim'
-        args = list(self.arguments) + ['--ros-args', '-r', f'__node:={self.name}']
-        if self.namespace:
-            args += ['-r', f'__ns:={self.namespace}']
-        args += ['--params-file', str(params_file)]
-        for src, dst in self.remappings:
-            args += ['-r', f'{src}:={dst}']
-        params = list(self.parameters)
-        if use_sim_time:
-            params.append(('use_sim_time', True))
-        for k, v in params:
-            args += ['-p', f'{k}:={_param_text(v)}']
-        return args
-
-
-def _param_text(v):
-    if isinstance(v, bool):
-        return 'true' if v else 'false'
-    if isinstance(v, (list, tuple)):
-        return '[' + ','.join(_param_text(x) for x in v) + ']'
-    if isinstance(v, str):
-        return f"'{v}'" if v == '' else v
-    return repr(v)
 
 
 def node_specs(scn, summary_file=None, sim_overrides=(), extra_subscribers=0,
@@ -415,7 +241,7 @@ def node_specs(scn, summary_file=None, sim_overrides=(), extra_subscribers=0,
                    sim_time=False)
     specs = [sim] + specs
     if compose > 0:
-        specs = composed(specs, compose)
+        specs = composed(specs, compose, ('sim', 'leader', 'monitor'))
     return specs
 
 
@@ -450,19 +276,3 @@ def robot_specs(ns, leader, delay=True):
         specs.append(NodeSpec('follower', 'follower', f'/{ns}',
                               remappings=(('leader/odom', f'/{leader}/odom'),), sim_time=False))
     return specs
-
-
-def composed(specs, n):
-    """
-    Group the specs into ``merlin compose`` processes: the station, then ``n`` for the rest.
-
-    A link's delay buffer and follower stay in the same process.
-    """
-    station = [s for s in specs if s.executable in ('sim', 'leader', 'monitor')]
-    rest = [s for s in specs if s not in station]
-    by_ns = {}
-    for s in rest:
-        by_ns.setdefault(s.namespace, []).append(s)
-    groups = [station] + [[s for ns in list(by_ns)[i::n] for s in by_ns[ns]] for i in range(n)]
-    return [NodeSpec('compose', 'compose', '', arguments=tuple(g), nodes=len(g),
-                     label=f'compose{i}') for i, g in enumerate(groups) if g]

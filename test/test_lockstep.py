@@ -1,9 +1,9 @@
-"""The step protocol's rules (merlin.lockstep), without DDS: arrival order never matters."""
+"""The step protocol's rules (merlin.sim.lockstep), without DDS: arrival order never matters."""
 import itertools
 import random
 
-from merlin.lockstep import (AckedInput, AnswerTracker, DirectInput, next_step_ns, step_ns,
-                             StepGate, WATCHDOG)
+from merlin.sim.lockstep import (AckedInput, AnswerTracker, DirectInput, next_step_ns, step_ns,
+                                 StepGate, WATCHDOG)
 
 import pytest
 
@@ -145,7 +145,7 @@ def test_acks_of_steps_already_computed_are_forgotten(released_first):
 
 
 def test_observer_progress_is_the_slowest_live_stream_reported_every_few_steps():
-    from merlin.lockstep import ObserverProgress, ObserverWindow
+    from merlin.sim.lockstep import ObserverProgress, ObserverWindow
     p = ObserverProgress(['a', 'b'], TS, every=5, dead_after=12)
     assert p.on_stamp('a', step_ns(3, TS)) is None            # b has not spoken yet
     assert p.on_stamp('b', step_ns(1, TS)) == step_ns(1, TS)

@@ -43,7 +43,7 @@ def test_v_formation_is_the_issue_s_main_job():
     ('/**', '/a/b', True), ('/*/follower', '/merlin2/follower', True),
     ('/*/follower', '/a/b/follower', False)])
 def test_params_file_keys_match_like_rcl(key, fqn, match):
-    assert S._key_matches(key, fqn) is match
+    assert S.key_matches(key, fqn) is match
 
 
 def test_specific_entries_override_wildcards_in_file_order():

@@ -2,20 +2,18 @@
 In-process recorder of the scenario runner: every scenario topic to MCAP.
 
 Subscriptions take the serialized CDR bytes (``raw=True``) and hand them to
-:class:`merlin_formation.record.BagWriter` unchanged, stamped with sim time.
+:class:`merlin.sim.record.BagWriter` unchanged, stamped with sim time.
 It also follows ``/clock`` for the runner's progress and real-time factor;
 without a bag that is all it subscribes to.
 """
+import importlib
 import struct
 import time
 
-from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import TwistStamped
 
-from merlin.lockstep import OBSERVED_TOPIC, ObserverProgress
 from merlin.ros_util import stamp_to_sec
+from merlin.sim.lockstep import OBSERVED_TOPIC, ObserverProgress
 
-from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from rosgraph_msgs.msg import Clock
@@ -27,46 +25,46 @@ from std_msgs.msg import Header
 _STAMP = struct.Struct('<iI')
 
 
-def scenario_topics(scn):
-    """``[(topic, type, ros type name)]`` of everything a scenario run publishes."""
-    out = [('/clock', Clock, 'rosgraph_msgs/msg/Clock'),
-           ('/diagnostics', DiagnosticArray, 'diagnostic_msgs/msg/DiagnosticArray')]
-    for r in scn.robots:
-        out.append((f'/{r}/odom', Odometry, 'nav_msgs/msg/Odometry'))
-        out.append((f'/{r}/cmd_vel', TwistStamped, 'geometry_msgs/msg/TwistStamped'))
-    for lk in scn.links:
-        if lk.delay is not None:
-            out.append((f'/{lk.follower}/leader/odom', Odometry, 'nav_msgs/msg/Odometry'))
-        out.append((f'/{lk.follower}/formation', DiagnosticArray,
-                    'diagnostic_msgs/msg/DiagnosticArray'))
-    return out
+def message_type(name):
+    """Return the message class of a ROS type name such as ``nav_msgs/msg/Odometry``."""
+    pkg, _, cls = name.rpartition('/')
+    return getattr(importlib.import_module(pkg.replace('/', '.')), cls)
 
 
 class Recorder(Node):
+    """
+    Record ``topics`` of a scenario run to an MCAP bag, and report progress.
 
-    def __init__(self, scn, bag_path=None):
+    ``topics`` are ``(topic, ros type name, paced)`` (the controller
+    plug-in's ``recorded_topics``); ``station`` names the topics that the
+    station process (sim, leader or target, monitor) publishes, which the
+    runner does not wait for before starting it.  Without a bag only
+    ``/clock`` is read, for progress.
+    """
+
+    def __init__(self, topics, station, ts, bag_path=None):
         super().__init__('scenario_recorder')
-        self.scn = scn
+        self.topics = list(topics)
+        self.station = set(station)
         self.t = 0.0
         self._wall0 = None
         self._t0 = 0.0
         self._wall_last = None
         self.bag = None
         if bag_path is not None:
-            from merlin_formation.record import BagWriter
+            from merlin.sim.record import BagWriter
             self.bag = BagWriter(bag_path)
         qos = QoSProfile(depth=200)
-        topics = scenario_topics(scn) if self.bag is not None else ()
+        topics = self.topics if self.bag is not None else ()
         # a lockstep observer (docs/lockstep.md): the sim stays a window behind it. The
         # delayed buffer outputs and the 1 Hz diagnostics do not set the pace.
         self.progress = ObserverProgress(
-            [t for t, _, _ in topics if t != '/diagnostics' and not t.endswith('/leader/odom')],
-            scn.ts) if topics else None
+            [t for t, _, paced in topics if paced], ts) if topics else None
         self.observed = Header(frame_id=self.get_fully_qualified_name())
         self.observed_pub = self.create_publisher(Header, OBSERVED_TOPIC, 50)
-        for topic, mtype, name in topics:
+        for topic, name, _ in topics:
             self.bag.add(topic, name)
-            self.create_subscription(mtype, topic,
+            self.create_subscription(message_type(name), topic,
                                      lambda raw, topic=topic: self.on_raw(topic, raw),
                                      qos, raw=True)
         # /clock also deserialized, for progress
@@ -78,10 +76,8 @@ class Recorder(Node):
 
         The station's own (sim, leader, monitor) are left out with ``exclude_station``.
         """
-        station = {'/clock', '/diagnostics', f'/{self.scn.leader}/cmd_vel'} | {
-            f'/{r}/odom' for r in self.scn.robots}
-        return [t for t, _, _ in (scenario_topics(self.scn) if self.bag is not None else ())
-                if not (exclude_station and t in station) and self.count_publishers(t) == 0]
+        return [t for t, _, _ in (self.topics if self.bag is not None else ())
+                if not (exclude_station and t in self.station) and self.count_publishers(t) == 0]
 
     def on_clock(self, msg):
         t = stamp_to_sec(msg.clock)

@@ -1,19 +1,23 @@
 """
-``scenario``: run a whole formation scenario, every node in its own process.
+``scenario``: run a whole scenario (formation or convoy), every node in its own process.
 
     merlin scenario v_formation            # venv (ros2 run merlin scenario v_formation on ROS)
     merlin scenario --list
     merlin scenario my_robots.yaml --json
     merlin scenario v_formation --offline  # the same scenario in the offline simulator
 
-It starts ``sim``, ``leader``, one ``delay_buffer`` per link, one
-``follower`` per robot and ``monitor``, each as a separate process (as on
-robots) with the scenario file as their ``--params-file``; shows progress;
-records every topic to an MCAP bag; and at the end prints each follower's
-mean +- std of rho and alpha after the settling time (Table 3.1's form),
-writes a plot of the paths and of rho and alpha over time, and with
-``--json`` prints the summary as one JSON object (lengths in m, angles in
-rad).
+The scenario file names its controller (``merlin_scenario.controller``,
+default ``formation``), a plug-in found by :func:`merlin.sim.scenario.controller`
+that gives the nodes, the offline run, the summary and the plots.  For a
+formation that is ``sim``, ``leader``, one ``delay_buffer`` per link, one
+``follower`` per robot and ``monitor``; for a convoy ``sim``, ``target``, one
+``convoy_agent`` per robot and ``convoy_monitor``.  Each runs as a separate
+process (as on robots) with the scenario file as its ``--params-file``; the
+runner shows progress, records every topic to an MCAP bag, and at the end
+prints the controller's summary (for a formation, each follower's mean +-
+std of rho and alpha after the settling time, Table 3.1's form), writes its
+plots, and with ``--json`` prints the summary as one JSON object (lengths
+in m, angles in rad).
 """
 import argparse
 import json
@@ -24,9 +28,7 @@ import subprocess
 import sys
 import time
 
-from merlin_formation import scenario as S
-from merlin_formation.params import gain_errors
-from merlin_formation.summary import format_table
+from merlin.sim import scenario as S
 
 
 def parse_args(argv):
@@ -56,20 +58,14 @@ def parse_args(argv):
                     help='run the offline simulator instead of ROS nodes')
     ap.add_argument('--no-record', action='store_true', help='do not write the MCAP bag')
     ap.add_argument('--no-plot', action='store_true', help='do not write the plot')
+    ap.add_argument('--seed', type=int, help='seed of the initial poses, where the scenario '
+                    'draws them (convoy)')
+    ap.add_argument('--agents', type=int, help='number of agents, where the scenario allows '
+                    'it (convoy)')
     ap.add_argument('--quiet', action='store_true', help='no progress lines')
     ap.add_argument('--timeout', type=float, default=600.0,
                     help='give up after this many wall seconds (default 600)')
     return ap.parse_args(argv)
-
-
-def check(scn):
-    """Refuse a scenario whose followers' gains are outside their stability region."""
-    errors = []
-    for f, cfg in scn.followers.items():
-        errs, _, _ = gain_errors(cfg)
-        errors += [f'{f}: {e}' for e in errs]
-    if errors:
-        raise S.ScenarioError(f'{scn.path.name}: ' + '; '.join(errors))
 
 
 def log(quiet, text):
@@ -83,21 +79,8 @@ def default_out(name):
 
 
 def run_offline(scn, args, out):
-    from merlin_formation.offline import simulate
-    res = simulate(scn, args.duration)
-    summary = res.summary(scn)
-    summary['counts'] = res.counts
-    if not args.no_plot:
-        from merlin_formation.plots import plot_formation
-        paths = {r: (res.states[r][:, 0], res.states[r][:, 1]) for r in scn.robots}
-        series = {f: (res.t, res.rho[f], res.alpha[f]) for f in res.rho}
-        summary['plot'] = str(plot_formation(out / 'formation.png', f'{scn.name} (offline)',
-                                             paths, series, _desired(scn), scn.settle_time))
-    return summary
-
-
-def _desired(scn):
-    return {f: (c.rho_d, c.alpha_d) for f, c in scn.followers.items()}
+    """Run the controller's offline simulator on the same scenario; return its summary."""
+    return scn.controller.run_offline(scn, args.duration, out, plot=not args.no_plot)
 
 
 class Processes:
@@ -228,7 +211,7 @@ def run_ros(scn, args, out):
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
 
-    from merlin_formation.recorder import Recorder
+    from merlin.sim.recorder import Recorder
 
     duration = scn.duration if args.duration is None else args.duration
     scn.duration = duration
@@ -236,28 +219,30 @@ def run_ros(scn, args, out):
     if summary_file.exists():
         summary_file.unlink()                     # an older run's, in the same --out
     record = not args.no_record
-    specs = S.node_specs(scn, summary_file=summary_file,
-                         sim_overrides=(('rate', float(args.rate)),) + (
-                             (('lockstep_timeout', float(args.lockstep_timeout)),)
-                             if args.lockstep_timeout is not None else ()),
-                         extra_subscribers=1 if record else 0,   # the recorder's bag
-                         group_buffers=args.group_buffers, lockstep=not args.free_run,
-                         compose=args.compose,
-                         observers=('/scenario_recorder',) if record else ())
+    plug = scn.controller
+    specs = plug.node_specs(scn, summary_file=summary_file,
+                            sim_overrides=(('rate', float(args.rate)),) + (
+                                (('lockstep_timeout', float(args.lockstep_timeout)),)
+                                if args.lockstep_timeout is not None else ()),
+                            extra_subscribers=1 if record else 0,   # the recorder's bag
+                            group_buffers=args.group_buffers, lockstep=not args.free_run,
+                            compose=args.compose,
+                            observers=('/scenario_recorder',) if record else ())
     dds_environment(out, len(specs) + 1)
     rclpy.init(args=[])
     procs = Processes(out)
     rec = None
     done = False
     try:
-        rec = Recorder(scn, out / 'bag' if record else None)
+        rec = Recorder(plug.recorded_topics(scn), plug.station_topics(scn), scn.ts,
+                       out / 'bag' if record else None)
         ex = SingleThreadedExecutor()
         ex.add_node(rec)
         # the station (the sim's process) starts last, once the recorder hears every
         # other node's topics: a reader that matches late misses the first messages
         station = specs[0]
         for spec in specs[1:]:
-            procs.start(spec, scn.path)
+            procs.start(spec, scn.params_file)
         if record:
             waiting = rec.unmatched(exclude_station=True)
             end = time.monotonic() + 30.0
@@ -266,7 +251,7 @@ def run_ros(scn, args, out):
                 waiting = rec.unmatched(exclude_station=True)
             if waiting:
                 log(args.quiet, f'[scenario] recording starts without publishers on {waiting}')
-        procs.start(station, scn.path)
+        procs.start(station, scn.params_file)
         log(args.quiet, f'[scenario] {scn.name}: {len(specs)} processes, logs in {out / "logs"}')
         t_wall0 = time.monotonic()
         last = 0.0
@@ -291,11 +276,11 @@ def run_ros(scn, args, out):
         end = time.monotonic() + 30.0
         while not summary_file.is_file() and time.monotonic() < end and not procs.dead():
             ex.spin_once(timeout_sec=0.05)
-        # and the recording holds every follower's report of every step
+        # and the recording holds every controller's report of every step
         steps = int(round(duration / scn.ts)) + 1
         end = time.monotonic() + 10.0
         while record and time.monotonic() < end and not procs.dead() and any(
-                rec.counts().get(f'/{lk.follower}/formation', 0) < steps for lk in scn.links):
+                rec.counts().get(t, 0) < steps for t in plug.per_step_topics(scn)):
             ex.spin_once(timeout_sec=0.05)
         usage = procs.usage()
         done = True
@@ -317,13 +302,7 @@ def run_ros(scn, args, out):
     if record:
         summary['bag'] = str(out / 'bag')
         if not args.no_plot:
-            from merlin_formation.plots import plot_formation
-            from merlin_formation.record import formation_series, read_odometry
-            odom = read_odometry(out / 'bag', scn.robots)
-            series = formation_series(odom, [(lk.leader, lk.follower) for lk in scn.links])
-            paths = {r: (a[:, 1], a[:, 2]) for r, a in odom.items()}
-            summary['plot'] = str(plot_formation(out / 'formation.png', scn.name, paths, series,
-                                                 _desired(scn), scn.settle_time))
+            summary['plot'] = str(plug.plot_bag(scn, out / 'bag', out))
     return summary
 
 
@@ -368,6 +347,12 @@ def main(args=None):
         return 2
     try:
         scn = S.load(a.scenario)
+        plug = scn.controller
+        if a.seed is not None or a.agents is not None:
+            if not hasattr(plug, 'with_options'):
+                raise S.ScenarioError(f'{scn.name}: --seed and --agents apply to scenarios that '
+                                      'draw their robots (convoy), not to this one')
+            scn = plug.with_options(scn, seed=a.seed, agents=a.agents)
         if a.duration is not None and not a.duration > scn.ts:
             raise S.ScenarioError(f'--duration {a.duration} must be > ts = {scn.ts} s')
         if a.group_buffers < 0:
@@ -381,11 +366,12 @@ def main(args=None):
                                   'followers and delay buffers)')
         if a.rate < 0 or (a.free_run and not a.rate > 0):
             raise S.ScenarioError(f'--rate {a.rate} must be >= 0, and > 0 with --free-run')
-        check(scn)
+        plug.check(scn)
     except S.ScenarioError as exc:
         sys.stderr.write(f'merlin scenario: {exc}\n')
         return 2
     out = open_out(a.out, scn.name)
+    scn.params_file = plug.params_file(scn, out)
     summary, code = guarded('merlin scenario', run_offline if a.offline else run_ros, scn, a, out)
     if code is not None:
         return code
@@ -395,7 +381,7 @@ def main(args=None):
     if a.json:
         print(json.dumps(summary))
     else:
-        print(format_table(summary['followers'], summary['settle_time']))
+        print(plug.format_summary(summary))
         if summary.get('real_time_factor'):
             print(f'real-time factor {summary["real_time_factor"]:.1f}x '
                   f'({summary["wall_time"]:.1f} s wall)')

@@ -8,7 +8,7 @@ optionally drives ``/clock`` so that other nodes (started with
 ``use_sim_time:=true``) run on sim time.
 
 With ``lockstep`` the simulator follows the step protocol of
-docs/lockstep.md (:mod:`merlin.lockstep`): it publishes step ``k``
+docs/lockstep.md (:mod:`merlin.sim.lockstep`): it publishes step ``k``
 (``/clock``, then every robot's odometry stamped ``t_k``) and integrates to
 step ``k + 1`` only when every controlled robot has answered step ``k``
 with a command stamped exactly ``t_k``.  A watchdog stop
@@ -24,13 +24,13 @@ import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import TwistStamped
-from merlin.lockstep import (AnswerTracker, OBSERVED_TOPIC, ObserverWindow, stamp_ns, step_ns,
-                             WATCHDOG)
 from merlin.ros_util import (declare, declare_table, diag_array, diag_status, node_options,
                              NodeExit, refuse_live_changes, run, sec_to_stamp, stamp_to_sec,
                              StartupError, state_to_odom)
-from merlin_formation import params as P
-from merlin_formation.model import saturate, State, steering_from_yaw_rate, step
+from merlin.sim import params as P
+from merlin.sim.lockstep import (AnswerTracker, OBSERVED_TOPIC, ObserverWindow, stamp_ns, step_ns,
+                                 WATCHDOG)
+from merlin.sim.model import saturate, State, steering_from_yaw_rate, step
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
