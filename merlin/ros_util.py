@@ -12,7 +12,7 @@ import socket
 import sys
 import threading
 
-from merlin.sim.model import State
+from merlin.sim.model import quaternion_z_w, State, yaw_of
 
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange,
                                 ParameterDescriptor, SetParametersResult)
@@ -321,7 +321,7 @@ def sec_to_stamp(t, stamp):
 
 
 def yaw_from_quaternion(q):
-    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+    return yaw_of(q.x, q.y, q.z, q.w)
 
 
 def odom_to_state(msg):
@@ -340,8 +340,7 @@ def state_to_odom(state, msg, frame_id='odom', child_frame_id='base_link'):
     p = msg.pose.pose
     p.position.x, p.position.y, p.position.z = float(state.x), float(state.y), 0.0
     p.orientation.x = p.orientation.y = 0.0
-    p.orientation.z = math.sin(state.theta / 2.0)
-    p.orientation.w = math.cos(state.theta / 2.0)
+    p.orientation.z, p.orientation.w = quaternion_z_w(state.theta)
     msg.twist.twist.linear.x = float(state.v)
     msg.twist.twist.angular.z = float(state.omega)
     return msg

@@ -330,3 +330,60 @@ class ObserverWindow:
         if need <= 0:
             return []
         return [o for o, p in self.progress.items() if p is None or p < need]
+
+
+class PeerInput:
+    """
+    Data of a peer that answers in the same step, taken from an earlier step.
+
+    Two controllers that read each other (the convoy's ring neighbours)
+    would deadlock if step ``k`` waited for the other's answer of step
+    ``k``.  Instead step ``k`` uses the peer's message of step
+    ``required(k)`` < ``k`` (issue 5's rule: step ``k - 1``, or the last
+    step the peer sent on at a lower communication rate).
+
+    Parameters
+    ----------
+    name : str
+        What the input is, for :meth:`waiting_for`.
+    required : callable
+        ``t_ns -> stamp [ns]`` of the message step ``t_ns`` needs, or
+        ``None`` when it needs none (the first step, which starts from the
+        initial values).
+
+    :meth:`take` returns ``[payload]`` of the required stamp (``[]`` when
+    none is required) and forgets older messages.
+    """
+
+    __slots__ = ('name', 'required', 'items', 'newest', 'duplicates')
+
+    def __init__(self, name, required):
+        self.name = name
+        self.required = required
+        self.items = {}              # t_ns -> payload
+        self.newest = None
+        self.duplicates = 0
+
+    def on_data(self, t_ns, payload):
+        if t_ns in self.items or (self.newest is not None and t_ns <= self.newest):
+            self.duplicates += 1
+            return
+        self.newest = t_ns
+        self.items[t_ns] = payload
+
+    def ready(self, t_ns):
+        r = self.required(t_ns)
+        return r is None or r in self.items
+
+    def take(self, t_ns):
+        r = self.required(t_ns)
+        if r is None:
+            return []
+        for old in [s for s in self.items if s < r]:
+            del self.items[old]
+        return [self.items[r]]
+
+    def waiting_for(self, t_ns):
+        r = self.required(t_ns)
+        newest = 'none' if self.newest is None else f'{self.newest * 1e-9:.3f} s'
+        return f'{self.name} message stamped t = {r * 1e-9:.3f} s (newest: {newest})'

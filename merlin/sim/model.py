@@ -141,3 +141,46 @@ def step(state, v, beta, dt, wheelbase):
         x = state.x + r * (math.sin(th + dtheta) - math.sin(th))
         y = state.y - r * (math.cos(th + dtheta) - math.cos(th))
     return State(state.t + dt, x, y, wrap(th + dtheta), v, omega)
+
+
+def apply_command(state, v_cmd, omega_cmd, beta_last, limits, dt):
+    """
+    One simulator step of a robot commanded with ``cmd_vel`` ``(v, omega)``.
+
+    What the ``sim`` node does with a fresh command: the steering angle
+    follows from the yaw rate (:func:`steering_from_yaw_rate`, the last
+    angle kept at standstill), the inputs are saturated (3.5) and (2.20) is
+    integrated exactly over ``dt``.  The offline simulators of the
+    controllers call it too, so that a lockstep run equals them bit for bit.
+
+    Returns
+    -------
+    (State, float)
+        The state at ``state.t + dt`` and the steering angle ``beta`` [rad]
+        before saturation (the next step's ``beta_last``).
+
+    """
+    beta = steering_from_yaw_rate(v_cmd, omega_cmd, limits.wheelbase, beta_last)
+    v, b = saturate(v_cmd, beta, limits)                                  # Eq. (3.5)
+    return step(state, v, b, dt, limits.wheelbase), beta                  # Eq. (2.20)
+
+
+def quaternion_z_w(theta):
+    """``(z, w)`` of the yaw quaternion that ``nav_msgs/Odometry`` carries for ``theta`` [rad]."""
+    return math.sin(theta / 2.0), math.cos(theta / 2.0)
+
+
+def yaw_of(x, y, z, w):
+    """Yaw [rad] of a quaternion (what a node reads back from ``nav_msgs/Odometry``)."""
+    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+def measured_yaw(theta):
+    """
+    ``theta`` [rad] as a node reads it from an odometry message: sent as a quaternion, read back.
+
+    Not always bit-identical to ``theta``: an offline simulator that must
+    equal a DDS run feeds its controllers this value.
+    """
+    z, w = quaternion_z_w(theta)
+    return yaw_of(0.0, 0.0, z, w)

@@ -30,7 +30,7 @@ from merlin.ros_util import (declare, declare_table, diag_array, diag_status, no
 from merlin.sim import params as P
 from merlin.sim.lockstep import (AnswerTracker, OBSERVED_TOPIC, ObserverWindow, stamp_ns, step_ns,
                                  WATCHDOG)
-from merlin.sim.model import saturate, State, steering_from_yaw_rate, step
+from merlin.sim.model import apply_command, State, step
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
@@ -258,8 +258,9 @@ class SimNode(Node):
                 r.stopped = True
             else:
                 r.stopped = False
-                r.beta = steering_from_yaw_rate(r.v, r.omega, lim.wheelbase, r.beta)
-                v, beta = saturate(r.v, r.beta, lim)                          # Eq. (3.5)
+                r.state, r.beta = apply_command(r.state._replace(t=self.t), r.v, r.omega, r.beta,
+                                                lim, self.ts)     # Eqs. (3.5), (2.20)
+                continue
             r.state = step(r.state._replace(t=self.t), v, beta, self.ts, lim.wheelbase)  # (2.20)
         self.k += 1
         self.t = self.k * self.ts

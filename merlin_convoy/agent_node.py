@@ -1,0 +1,293 @@
+"""
+``convoy_agent``: one robot of a circular convoy around a moving target (Ch. 5).
+
+Talks only to its two ring neighbours (``ahead``, counter-clockwise, and
+``behind``), so traffic grows with N, not N^2.  Subscribes ``odom`` (its own),
+``/<ahead>/odom``, ``/<behind>/odom``, ``/<ahead>/convoy/gamma``,
+``/<behind>/convoy/gamma``, ``target/odom`` and ``target/radius`` (see the
+``target`` node); publishes ``cmd_vel`` (TwistStamped: linear.x = v,
+angular.z = v tan(beta) / l), ``convoy/gamma`` (``geometry_msgs/
+Vector3Stamped``: x = v_i [m/s], y = beta_i [rad], stamped with the pose it
+was computed at) every ``comm_every`` steps, and ``convoy``
+(``diagnostic_msgs/DiagnosticArray``, readable with ``merlin echo``: radial
+error, gaps to each neighbour, gamma, J, neighbour ages, optimisation time,
+status and counters).
+
+    ros2 run merlin convoy_agent --ros-args --params-file config/convoy_experiment.yaml \\
+        -r __ns:=/merlin1 -p ahead:=merlin2 -p behind:=merlin3
+
+Each step runs :class:`merlin_convoy.agent.ConvoyAgent` (the decentralized
+PMPC of Alg. 3, or the centralized law with ``gamma_star``).  A neighbour
+whose message is older than ``stale_after`` is dropped: the agent holds its
+circle and says so.  Target data older than ``target_timeout``, or own
+odometry silent for ``own_timeout``, stops the robot.
+
+With ``lockstep: true`` (set by ``merlin scenario``) step ``k`` is computed
+only when its inputs are complete (docs/lockstep.md): the own odometry and
+the target data of ``t_k`` and the neighbours' messages of the step that
+:func:`merlin_convoy.agent.message_step` names (an earlier step, so a ring
+never deadlocks).
+"""
+import time
+
+from diagnostic_msgs.msg import DiagnosticStatus
+from geometry_msgs.msg import TwistStamped, Vector3Stamped
+from merlin.ros_util import (declare_table, DiagReport, fill_cmd, lockstep_qos, node_options,
+                             now_sec, odom_to_state, refuse_live_changes, run, stamp_to_sec,
+                             StartupError)
+from merlin.sim.lockstep import DirectInput, PeerInput, stamp_ns, step_ns, StepGate, WATCHDOG
+from merlin.sim.model import yaw_rate
+from merlin_convoy import params as P
+from merlin_convoy.agent import ConvoyAgent, convoy_values, Message, message_step, target_of
+from nav_msgs.msg import Odometry
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+
+
+def configure(values, namespace):
+    """Pure check of the agent parameters: the :class:`AgentConfig` or ``ValueError``."""
+    cfg = P.agent_config(values)
+    own = namespace.strip('/')
+    for side in ('ahead', 'behind'):
+        name = str(values[side]).strip('/')
+        if not name or '/' in name:
+            raise ValueError(f"{side} = '{values[side]}' must name one neighbour robot "
+                             '(its namespace, such as merlin2)')
+        if name == own:
+            raise ValueError(f"{side} = '{name}' is this robot itself")
+    return cfg
+
+
+class AgentNode(Node):
+
+    def __init__(self, **kw):
+        super().__init__('convoy_agent', **kw)
+        values = declare_table(self, P.AGENT)
+        try:
+            cfg = configure(values, self.get_namespace())
+        except ValueError as exc:
+            raise StartupError(f'{self.get_fully_qualified_name()}: {exc}') from None
+        refuse_live_changes(self, 'convoy_agent')
+        self.agent = ConvoyAgent(cfg)
+        self.n_agents = int(values['agents'])
+        self.ahead, self.behind = (str(values[s]).strip('/') for s in ('ahead', 'behind'))
+        self.wheelbase = cfg.params.wheelbase
+        self.ts_ns = step_ns(1, cfg.ts)
+        self.own_timeout = values['own_timeout']
+        self.target_timeout = values['target_timeout']
+        self.lockstep = values['lockstep']
+        self.cmd = TwistStamped()
+        self.gamma_msg = Vector3Stamped()
+        self.diag = DiagReport(self.get_fully_qualified_name(), self.get_namespace())
+        self.counts = {'target_stale': 0, 'watchdog_stops': 0}
+        self.status = None
+        self.k = 0                      # own steps (the communication rate counts them)
+        self.last_own_wall = None
+        self.watchdog_stopped = False
+        qos = lockstep_qos() if self.lockstep else 10
+        self.pub_cmd = self.create_publisher(TwistStamped, 'cmd_vel', 50)
+        self.pub_gamma = self.create_publisher(Vector3Stamped, 'convoy/gamma', qos)
+        self.pub_diag = self.create_publisher(type(self.diag.msg), 'convoy', 50)
+        self.target = self.radius = None
+        self.nb_odom = {self.ahead: {}, self.behind: {}}     # stamp [ns] -> Odometry
+        self.nb_gamma = {self.ahead: None, self.behind: None}
+        if self.lockstep:
+            def odom_step(t_ns):
+                m = message_step(self._k(t_ns), cfg.comm_every)
+                return step_ns(0 if m is None else m, cfg.ts)
+
+            def gamma_step(t_ns):
+                m = message_step(self._k(t_ns), cfg.comm_every)
+                return None if m is None else step_ns(m, cfg.ts)
+            self.inputs = {'target': DirectInput('target odom'),
+                           'radius': DirectInput('target radius')}
+            for side, nb in (('ahead', self.ahead), ('behind', self.behind)):
+                self.inputs[f'{side}_odom'] = PeerInput(f'/{nb}/odom', odom_step)
+                self.inputs[f'{side}_gamma'] = PeerInput(f'/{nb}/convoy/gamma', gamma_step)
+            self.gate = StepGate(self.inputs.values())
+            self.create_subscription(Odometry, 'odom', self.on_own_step, 50)
+            self.create_subscription(Odometry, 'target/odom',
+                                     lambda m: self.on_input('target', m), qos)
+            self.create_subscription(Vector3Stamped, 'target/radius',
+                                     lambda m: self.on_input('radius', m), qos)
+            for side, nb in (('ahead', self.ahead), ('behind', self.behind)):
+                self.create_subscription(Odometry, f'/{nb}/odom',
+                                         lambda m, s=side: self.on_input(f'{s}_odom', m), 50)
+                self.create_subscription(Vector3Stamped, f'/{nb}/convoy/gamma',
+                                         lambda m, s=side: self.on_input(f'{s}_gamma', m), qos)
+            self.parked_since = (None, 0.0)
+            self.create_timer(1.0, self.check_parked,
+                              clock=Clock(clock_type=ClockType.STEADY_TIME))
+        else:
+            self.create_subscription(Odometry, 'odom', self.on_own, 10)
+            self.create_subscription(Odometry, 'target/odom', self.on_target, 10)
+            self.create_subscription(Vector3Stamped, 'target/radius', self.on_radius, 10)
+            for nb in (self.ahead, self.behind):
+                self.create_subscription(Odometry, f'/{nb}/odom',
+                                         lambda m, nb=nb: self.on_nb_odom(nb, m), 10)
+                self.create_subscription(Vector3Stamped, f'/{nb}/convoy/gamma',
+                                         lambda m, nb=nb: self.on_nb_gamma(nb, m), 10)
+            self.create_timer(max(self.own_timeout / 2.0, 0.05), self.watchdog)
+        p = cfg.params
+        self.get_logger().info(
+            f'{cfg.mode}, ring: ahead {self.ahead}, behind {self.behind}, N = {self.n_agents}; '
+            f'horizon {p.t_f} s, ts {cfg.ts} s, messages every {cfg.comm_every} steps; '
+            f'balance_cost {p.balance_cost}, consensus {p.consensus}, target_prediction '
+            f'{p.target_prediction}' + ('; lockstep' if self.lockstep else ''))
+
+    def _k(self, t_ns):
+        return int(round(t_ns / self.ts_ns))
+
+    # -- lockstep (docs/lockstep.md) -------------------------------------------
+    def on_input(self, name, msg):
+        self.inputs[name].on_data(stamp_ns(msg.header.stamp), msg)
+        self.run_steps()
+
+    def on_own_step(self, msg):
+        self.last_own_wall = now_sec(self)
+        self.gate.on_own(stamp_ns(msg.header.stamp), msg)
+        self.run_steps()
+
+    def run_steps(self):
+        for t_ns, own, by_name in self.gate.ready_steps():
+            got = {key: by_name[i.name] for key, i in self.inputs.items()}
+            k = self._k(t_ns)
+            msgs = []
+            for side in ('ahead', 'behind'):
+                odom = odom_to_state(got[f'{side}_odom'][-1])
+                g = got[f'{side}_gamma']
+                v, beta = ((g[-1].vector.x, g[-1].vector.y) if g else
+                           (float(self.agent.cfg.gamma0[0]), float(self.agent.cfg.gamma0[1])))
+                msgs.append(Message(odom.t, odom.x, odom.y, odom.theta, v, beta))
+            tg, rd = got['target'][-1], got['radius'][-1]
+            self.compute(k, own, msgs[0], msgs[1], tg, rd)
+
+    def check_parked(self):
+        """Say once per step what a step parked for over a second (wall) waits for."""
+        t_ns = self.gate.parked()
+        since_t, since_wall = self.parked_since
+        wall = time.monotonic()
+        if t_ns is None or t_ns != since_t:
+            self.parked_since = (t_ns, wall)
+            return
+        if since_wall is not None and wall - since_wall >= 1.0:
+            self.get_logger().warning(f'step t = {t_ns * 1e-9:.3f} s parked for '
+                                      f'{wall - since_wall:.1f} s: waiting for '
+                                      + self.gate.waiting_for())
+            self.parked_since = (t_ns, None)
+
+    # -- free running (robots) -------------------------------------------------
+    def on_target(self, msg):
+        self.target = msg
+
+    def on_radius(self, msg):
+        self.radius = msg
+
+    def on_nb_odom(self, nb, msg):
+        hist = self.nb_odom[nb]
+        hist[stamp_ns(msg.header.stamp)] = msg
+        if len(hist) > 400:
+            for s in sorted(hist)[:len(hist) - 400]:
+                del hist[s]
+
+    def on_nb_gamma(self, nb, msg):
+        self.nb_gamma[nb] = msg
+
+    def _message(self, nb):
+        """The neighbour's newest message: its gamma with its odometry of that stamp."""
+        hist, g = self.nb_odom[nb], self.nb_gamma[nb]
+        if g is None:
+            return None
+        t_ns = stamp_ns(g.header.stamp)
+        stamps = [s for s in hist if s <= t_ns]
+        if not stamps:
+            return None
+        o = odom_to_state(hist[max(stamps)])
+        return Message(stamp_to_sec(g.header.stamp), o.x, o.y, o.theta, g.vector.x, g.vector.y)
+
+    def on_own(self, msg):
+        self.last_own_wall = now_sec(self)
+        self.watchdog_stopped = False
+        t = stamp_to_sec(msg.header.stamp)
+        tg, rd = self.target, self.radius
+        if tg is None or rd is None or t - min(stamp_to_sec(tg.header.stamp),
+                                               stamp_to_sec(rd.header.stamp)) \
+                > self.target_timeout:
+            self.counts['target_stale'] += 1
+            self.stop(msg, 'stopped: no target data' if tg is None or rd is None else
+                      f'stopped: target data older than target_timeout {self.target_timeout} s')
+            return
+        self.compute(self.k, msg, self._message(self.ahead), self._message(self.behind), tg, rd)
+
+    def stop(self, own, why):
+        fill_cmd(self.cmd, 0.0, 0.0, 0.0, 'base_link')
+        self.cmd.header.stamp = own.header.stamp
+        self.pub_cmd.publish(self.cmd)
+        self.say(why)
+        self.k += 1
+
+    def watchdog(self):
+        """Own odometry silent for own_timeout (node clock): command a stop, say so once."""
+        if self.last_own_wall is None or self.watchdog_stopped:
+            return
+        age = now_sec(self) - self.last_own_wall
+        if age > self.own_timeout:
+            self.watchdog_stopped = True
+            self.counts['watchdog_stops'] += 1
+            self.pub_cmd.publish(fill_cmd(self.cmd, now_sec(self), 0.0, 0.0, frame_id=WATCHDOG))
+            self.get_logger().warning(f'own odometry silent for {age:.2f} s > own_timeout '
+                                      f'{self.own_timeout} s: stopping the robot')
+
+    # -- the step ----------------------------------------------------------------
+    def compute(self, k, own, ahead, behind, tg, rd):
+        s = odom_to_state(own)
+        p, v_c = tg.pose.pose.position, tg.twist.twist.linear
+        target = target_of(p.x, p.y, v_c.x, v_c.y, rd.vector.x, rd.vector.y)
+        t0 = time.perf_counter()
+        out = self.agent.step(s.t, (s.x, s.y, s.theta), ahead, behind, target)
+        opt_ms = (time.perf_counter() - t0) * 1e3
+        if self.agent.sends(k):
+            g = self.gamma_msg
+            g.header.stamp = own.header.stamp
+            g.vector.x, g.vector.y = out.v, out.beta
+            self.pub_gamma.publish(g)
+        fill_cmd(self.cmd, s.t, out.v, yaw_rate(out.v, out.beta, self.wheelbase), 'base_link')
+        self.cmd.header.stamp = own.header.stamp
+        self.pub_cmd.publish(self.cmd)
+        self.say(out.status)
+        values = convoy_values((s.x, s.y), target, ahead, behind, out, self.n_agents)
+        values.update(self.agent.counts)
+        values.update(self.counts)
+        values['optimisation_ms'] = opt_ms
+        values['iterations'] = 1        # one gradient step per control step (5.37)
+        values['status'] = out.status
+        level = DiagnosticStatus.OK if out.status == 'ok' else DiagnosticStatus.WARN
+        self.pub_diag.publish(self.diag.update(s.t, level, out.status, values))
+        self.k = k + 1
+
+    def say(self, status):
+        if status != self.status:
+            if status == 'ok':
+                if self.status is not None:
+                    self.get_logger().info('both neighbours fresh again: convoying')
+            else:
+                self.get_logger().warning(status)
+            self.status = status
+
+    def close(self):
+        c = dict(self.agent.counts, **self.counts)
+        self.get_logger().info('counts: ' + ', '.join(f'{k}={v}' for k, v in c.items()))
+
+
+def compose(argv):
+    """Create the node for ``merlin compose``, with its own arguments ``argv``."""
+    return [AgentNode(**node_options(argv))]
+
+
+def main(args=None):
+    return run(AgentNode, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
+
