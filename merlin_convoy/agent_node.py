@@ -18,9 +18,12 @@ status and counters).
 
 Each step runs :class:`merlin_convoy.agent.ConvoyAgent` (the decentralized
 PMPC of Alg. 3, or the centralized law with ``gamma_star``).  A neighbour
-whose message is older than ``stale_after`` is dropped: the agent holds its
-circle and says so.  Target data older than ``target_timeout``, or own
-odometry silent for ``own_timeout``, stops the robot.
+whose messages (gamma and odometry) are older than ``stale_after`` is
+dropped: the agent holds its circle and says so.  A neighbour whose gamma
+is stale but whose odometry is fresh (its controller died or froze; its car
+is stopped by its own safety) is taken as a stopped car, so the agent keeps
+clear of it, and it says so.  Target data older than ``target_timeout``, or
+own odometry silent for ``own_timeout``, stops the robot.
 
 With ``lockstep: true`` (set by ``merlin scenario``) step ``k`` is computed
 only when its inputs are complete (docs/lockstep.md): the own odometry and
@@ -79,15 +82,20 @@ class AgentNode(Node):
         self.cmd = TwistStamped()
         self.gamma_msg = Vector3Stamped()
         self.diag = DiagReport(self.get_fully_qualified_name(), self.get_namespace())
-        self.counts = {'target_stale': 0, 'watchdog_stops': 0}
+        self.counts = {'target_stale': 0, 'watchdog_stops': 0, 'silent_neighbour_steps': 0}
         self.status = None
         self.k = 0                      # own steps (the communication rate counts them)
+        self.first_t = None
         self.last_own_wall = None
         self.watchdog_stopped = False
         qos = lockstep_qos() if self.lockstep else 10
-        self.pub_cmd = self.create_publisher(TwistStamped, 'cmd_vel', 50)
+        # in lockstep the commands and reports are transient local too: the monitor, which
+        # starts with the sim, must not miss the first steps (docs/lockstep.md)
+        self.pub_cmd = self.create_publisher(TwistStamped, 'cmd_vel',
+                                             lockstep_qos() if self.lockstep else 50)
         self.pub_gamma = self.create_publisher(Vector3Stamped, 'convoy/gamma', qos)
-        self.pub_diag = self.create_publisher(type(self.diag.msg), 'convoy', 50)
+        self.pub_diag = self.create_publisher(type(self.diag.msg), 'convoy',
+                                              lockstep_qos() if self.lockstep else 50)
         self.target = self.radius = None
         self.nb_odom = {self.ahead: {}, self.behind: {}}     # stamp [ns] -> Odometry
         self.nb_gamma = {self.ahead: None, self.behind: None}
@@ -193,22 +201,40 @@ class AgentNode(Node):
     def on_nb_gamma(self, nb, msg):
         self.nb_gamma[nb] = msg
 
-    def _message(self, nb):
-        """The neighbour's newest message: its gamma with its odometry of that stamp."""
+    def _message(self, nb, t):
+        """
+        Return the neighbour's newest message at ``t``: its gamma with its odometry of that stamp.
+
+        A neighbour whose gamma is stale (or never came) while its odometry is
+        fresh has a dead or frozen controller and a car that its own safety
+        stops: it is taken as a stopped car (``v = beta = 0``) at its newest
+        pose, so the agent keeps clear of it; ``silent`` says so.
+        """
         hist, g = self.nb_odom[nb], self.nb_gamma[nb]
-        if g is None:
-            return None
-        t_ns = stamp_ns(g.header.stamp)
-        stamps = [s for s in hist if s <= t_ns]
-        if not stamps:
-            return None
-        o = odom_to_state(hist[max(stamps)])
-        return Message(stamp_to_sec(g.header.stamp), o.x, o.y, o.theta, g.vector.x, g.vector.y)
+        stale = self.agent.cfg.stale_after + 1e-9
+        if g is not None:
+            t_ns = stamp_ns(g.header.stamp)
+            stamps = [s for s in hist if s <= t_ns]
+            if stamps and t - stamp_to_sec(g.header.stamp) <= stale:
+                o = odom_to_state(hist[max(stamps)])
+                return Message(stamp_to_sec(g.header.stamp), o.x, o.y, o.theta, g.vector.x,
+                               g.vector.y), False
+        if hist:
+            o = odom_to_state(hist[max(hist)])
+            if g is None and self.first_t is not None and t - self.first_t <= stale:
+                # starting: the neighbour has not sent yet; as at step 0, assume gamma0
+                v0, b0 = self.agent.cfg.gamma0
+                return Message(o.t, o.x, o.y, o.theta, float(v0), float(b0)), False
+            if t - o.t <= stale:
+                return Message(o.t, o.x, o.y, o.theta, 0.0, 0.0), True
+        return None, False
 
     def on_own(self, msg):
         self.last_own_wall = now_sec(self)
         self.watchdog_stopped = False
         t = stamp_to_sec(msg.header.stamp)
+        if self.first_t is None:
+            self.first_t = t
         tg, rd = self.target, self.radius
         if tg is None or rd is None or t - min(stamp_to_sec(tg.header.stamp),
                                                stamp_to_sec(rd.header.stamp)) \
@@ -217,7 +243,12 @@ class AgentNode(Node):
             self.stop(msg, 'stopped: no target data' if tg is None or rd is None else
                       f'stopped: target data older than target_timeout {self.target_timeout} s')
             return
-        self.compute(self.k, msg, self._message(self.ahead), self._message(self.behind), tg, rd)
+        (ahead, silent_a), (behind, silent_b) = (self._message(n, t)
+                                                 for n in (self.ahead, self.behind))
+        silent = [n for n, s in ((self.ahead, silent_a), (self.behind, silent_b)) if s]
+        self.counts['silent_neighbour_steps'] += bool(silent)
+        self.compute(self.k, msg, ahead, behind, tg, rd,
+                     note='; '.join(f'{n} silent: taken as a stopped car' for n in silent))
 
     def stop(self, own, why):
         fill_cmd(self.cmd, 0.0, 0.0, 0.0, 'base_link')
@@ -239,7 +270,7 @@ class AgentNode(Node):
                                       f'{self.own_timeout} s: stopping the robot')
 
     # -- the step ----------------------------------------------------------------
-    def compute(self, k, own, ahead, behind, tg, rd):
+    def compute(self, k, own, ahead, behind, tg, rd, note=''):
         s = odom_to_state(own)
         p, v_c = tg.pose.pose.position, tg.twist.twist.linear
         target = target_of(p.x, p.y, v_c.x, v_c.y, rd.vector.x, rd.vector.y)
@@ -254,15 +285,17 @@ class AgentNode(Node):
         fill_cmd(self.cmd, s.t, out.v, yaw_rate(out.v, out.beta, self.wheelbase), 'base_link')
         self.cmd.header.stamp = own.header.stamp
         self.pub_cmd.publish(self.cmd)
-        self.say(out.status)
+        status = out.status if not note else (note if out.status == 'ok' else
+                                              f'{out.status}; {note}')
+        self.say(status)
         values = convoy_values((s.x, s.y), target, ahead, behind, out, self.n_agents)
         values.update(self.agent.counts)
         values.update(self.counts)
         values['optimisation_ms'] = opt_ms
         values['iterations'] = 1        # one gradient step per control step (5.37)
-        values['status'] = out.status
-        level = DiagnosticStatus.OK if out.status == 'ok' else DiagnosticStatus.WARN
-        self.pub_diag.publish(self.diag.update(s.t, level, out.status, values))
+        values['status'] = status
+        level = DiagnosticStatus.OK if status == 'ok' else DiagnosticStatus.WARN
+        self.pub_diag.publish(self.diag.update(s.t, level, status, values))
         self.k = k + 1
 
     def say(self, status):

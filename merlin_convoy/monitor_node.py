@@ -19,8 +19,8 @@ import sys
 
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import TwistStamped, Vector3Stamped
-from merlin.ros_util import (declare_table, diag_values, node_options, odom_to_state,
-                             refuse_live_changes, run, StartupError)
+from merlin.ros_util import (declare_table, diag_values, lockstep_qos, node_options,
+                             odom_to_state, refuse_live_changes, run, StartupError)
 from merlin.sim.lockstep import OBSERVED_TOPIC, ObserverProgress, stamp_ns, step_ns, WATCHDOG
 from merlin_convoy import params as P
 from nav_msgs.msg import Odometry
@@ -55,18 +55,21 @@ class ConvoyMonitorNode(Node):
         self.final = False
         self.odom = {r: {} for r in robots}       # k -> (x, y, theta)
         self.cmd = {r: {} for r in robots}        # k -> (v, omega)
-        self.report = {r: {} for r in robots}     # newest convoy values
+        self.report = dict.fromkeys(robots)       # newest convoy report
         self.target = {}                          # k -> (cx, cy)
         self.radius = {}                          # k -> r
         self.watchdog_commands = 0
+        # lockstep: the agents' and the target's outputs are transient local, so this node,
+        # which starts with the sim, gets the first steps too
+        qos = lockstep_qos() if values['lockstep'] else 50
         for r in robots:
             self.create_subscription(Odometry, f'/{r}/odom', lambda m, r=r: self.on_odom(r, m), 50)
             self.create_subscription(TwistStamped, f'/{r}/cmd_vel',
-                                     lambda m, r=r: self.on_cmd(r, m), 50)
+                                     lambda m, r=r: self.on_cmd(r, m), qos)
             self.create_subscription(DiagnosticArray, f'/{r}/convoy',
-                                     lambda m, r=r: self.on_report(r, m), 50)
-        self.create_subscription(Odometry, '/target/odom', self.on_target, 50)
-        self.create_subscription(Vector3Stamped, '/target/radius', self.on_radius, 50)
+                                     lambda m, r=r: self.on_report(r, m), qos)
+        self.create_subscription(Odometry, '/target/odom', self.on_target, qos)
+        self.create_subscription(Vector3Stamped, '/target/radius', self.on_radius, qos)
         self.progress = None
         if values['lockstep']:
             self.progress = ObserverProgress([f'/{r}/odom' for r in robots]
@@ -99,8 +102,7 @@ class ConvoyMonitorNode(Node):
 
     def on_report(self, r, msg):
         self.observe(f'/{r}/convoy', msg.header.stamp)
-        if msg.status:
-            self.report[r] = diag_values(msg.status[0])
+        self.report[r] = msg                  # parsed at the end (its counters)
 
     def on_target(self, msg):
         p = msg.pose.pose.position
@@ -111,11 +113,22 @@ class ConvoyMonitorNode(Node):
         self.radius[self._k(msg.header.stamp)] = msg.vector.x
         self.check_final()
 
+    def silent(self, r, last):
+        """Whether agent ``r`` stopped commanding 2 s (sim) before step ``last``: it died."""
+        newest = max(self.cmd[r], default=-1)
+        return newest < last - int(round(2.0 / self.ts))
+
     def steps(self):
-        """Number of complete steps from 0 on (every stream holds them)."""
+        """
+        Return the number of complete steps from 0 on (every stream holds them).
+
+        A dead agent's missing commands count as stops (what its car does).
+        """
         k = 0
+        last = max((max(o, default=-1) for o in self.odom.values()), default=-1)
+        dead = {r for r in self.robots if self.silent(r, last)}
         while k in self.target and k in self.radius and all(
-                k in self.odom[r] and k in self.cmd[r] for r in self.robots):
+                k in self.odom[r] and (k in self.cmd[r] or r in dead) for r in self.robots):
             k += 1
         return k
 
@@ -124,7 +137,8 @@ class ConvoyMonitorNode(Node):
             return
         last = int(round(self.duration / self.ts))
         if last not in self.target or last not in self.radius or not all(
-                last in self.odom[r] and last in self.cmd[r] for r in self.robots):
+                last in self.odom[r] and (last in self.cmd[r] or self.silent(r, last))
+                for r in self.robots):
             return
         self.final = True
         self.write_summary()
@@ -144,15 +158,17 @@ class ConvoyMonitorNode(Node):
             beta_state = 0.0
             for k in range(K):
                 X[k, i], Y[k, i], TH[k, i] = self.odom[r][k]
-                V[k, i], B[k, i], OM[k, i], beta_state = applied(*self.cmd[r][k], beta_state,
-                                                                  self.limits)
+                V[k, i], B[k, i], OM[k, i], beta_state = applied(
+                    *self.cmd[r].get(k, (0.0, 0.0)), beta_state, self.limits)
         C = np.array([self.target[k] for k in range(K)])
         R = np.array([self.radius[k] for k in range(K)])
         t = np.array([step_time(k, self.ts) for k in range(K)])
         phases = tuple(self.get_parameter('phase_starts').value)
         res = result_of(t, X, Y, TH, V, B, OM, C, R, np.full((K, N), np.nan), self.ts, phases)
-        counts = {r: {c: int(self.report[r][c]) for c in AGENT_COUNTS if c in self.report[r]}
-                  for r in self.robots}
+        counts = {}
+        for r in self.robots:
+            rep = diag_values(self.report[r].status[0]) if self.report[r] else {}
+            counts[r] = {c: int(rep[c]) for c in AGENT_COUNTS if c in rep}
         s = summary_of(self.robots, self.settle, res, counts)
         s['watchdog_commands'] = self.watchdog_commands
         return s

@@ -60,7 +60,8 @@ AGENT = LIMITS + (
 
 #: ``target``: a virtual target following a schedule of phases.
 TARGET = (
-    Param('ts', 0.01, 'publishing period without lockstep (node clock)', 's', 0.0001, 10.0),
+    Param('ts', 0.01, 'sim step (lockstep), or the publishing period (node clock)', 's',
+          0.0001, 10.0),
     Param('c0', [0.0, 0.0], 'target position at t = 0 [m, m]'),
     Param('r0', 2.5, 'desired radius at t = 0', 'm', 1e-6, 1000.0),
     Param('r_min', 0.5, 'floor of the desired radius (a shrink stops there)', 'm',
@@ -70,8 +71,6 @@ TARGET = (
     Param('phase_vy', [0.0], 'target velocity f_c, y, in each phase [m/s]'),
     Param('phase_r_rate', [0.0], 'radius rate f_r in each phase [m/s]'),
     Param('phase_names', [''], 'a name per phase (for the summary windows); may be empty'),
-    Param('tick', 'tick', 'lockstep: the topic whose messages (an agent\'s odometry) pace '
-          'the target, one sample per step stamped like them'),
 ) + LOCKSTEP
 
 #: ``convoy_monitor``: the convoy's metrics and summary.

@@ -81,8 +81,12 @@ class ConvoyScenario:
         return self.robots[(i + 1) % n], self.robots[(i - 1) % n]
 
     @property
-    def phase_starts(self):
-        return self.schedule.phase_starts()
+    def offline_only(self):
+        """Why the scenario runs with ``--offline`` only, or ``None``."""
+        if self.offline_case is None:
+            return None
+        return (f"offline_case '{self.offline_case}' has no cars to run as nodes (Kuramoto "
+                'phases, or a centralized plan): use --offline')
 
 
 def _placement(meta, fname, n, sched, seed, sim, robots):
@@ -146,7 +150,7 @@ def from_doc(doc, path, seed=None, agents=None):
                 cfgs[r] = CP.agent_config(node_params(doc, f'/{r}/convoy_agent'))
             except ValueError as exc:
                 raise ScenarioError(f'{fname}: {r}: {exc}') from None
-            if cfgs[r].ts != ts:
+            if cfgs[r].ts != ts and case is None:
                 raise ScenarioError(f'{fname}: {r}: convoy_agent ts = {cfgs[r].ts} s must equal '
                                     f'the sim ts = {ts} s (rates are counted in sim steps)')
         initial = _placement(meta, fname, n, sched, seed, sim, robots)
@@ -216,7 +220,8 @@ def node_specs(scn, summary_file=None, sim_overrides=(), extra_subscribers=0, gr
     step = (('lockstep', True),) if lockstep else ()
     first = scn.robots[0]
     expect = dict.fromkeys(scn.robots, 4)     # own agent, its two neighbours, the monitor
-    expect[first] += 1                        # the target's tick
+    if lockstep:
+        expect[first] += 1                    # the target's tick
     specs = [NodeSpec('target', 'target', '/target',
                       remappings=(('tick', f'/{first}/odom'),), parameters=step,
                       sim_time=not lockstep)]

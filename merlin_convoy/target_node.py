@@ -12,17 +12,19 @@ per phase in ``phase_t0``, ``phase_vx``, ``phase_vy``, ``phase_r_rate``.
 
 Without lockstep it publishes every ``ts`` of its clock (sim time with
 ``use_sim_time``).  With ``lockstep: true`` (set by ``merlin scenario``) it
-publishes one sample per message on ``tick`` (an agent's odometry),
-stamped like it, so every step's target data exists before the agents need
-it; its outputs are then reliable and transient local (late readers get
-them).
+is a source of the step protocol (docs/lockstep.md) that never makes a
+step wait: it publishes the sample of ``t_0`` at start and, on the message
+of step ``k`` on ``tick`` (an agent's odometry), the sample of ``t_{k+1}``
+(the schedule is known ahead), so the agents find every step's target data
+already there; its outputs are then reliable and transient local (late
+readers get them).
 """
 import math
 
 from geometry_msgs.msg import Vector3Stamped
 from merlin.ros_util import (declare_table, lockstep_qos, node_options, now_sec,
                              refuse_live_changes, run, sec_to_stamp, stamp_to_sec, StartupError)
-from merlin.sim.lockstep import stamp_ns
+from merlin.sim.lockstep import stamp_ns, step_ns
 from merlin.sim.model import quaternion_z_w
 from merlin_convoy import params as P
 from merlin_convoy.sim import target_at
@@ -51,8 +53,10 @@ class TargetNode(Node):
         qos = lockstep_qos() if lockstep else 10
         self.pub_odom = self.create_publisher(Odometry, 'odom', qos)
         self.pub_radius = self.create_publisher(Vector3Stamped, 'radius', qos)
+        self.ts = values['ts']
         if lockstep:
             self.create_subscription(Odometry, 'tick', self.on_tick, 50)
+            self.publish_step(0)
         else:
             self.create_timer(values['ts'], lambda: self.publish(now_sec(self)))
         starts = self.schedule.phase_starts()
@@ -64,13 +68,20 @@ class TargetNode(Node):
         if self.newest is not None and t_ns <= self.newest:
             return                    # a resent step
         self.newest = t_ns
-        self.publish(stamp_to_sec(msg.header.stamp), msg.header.stamp)
+        self.publish_step(int(round(t_ns / step_ns(1, self.ts))) + 1)
+
+    def publish_step(self, k):
+        """Publish the sample of step ``k``, stamped ``t_k`` as the sim stamps it."""
+        stamp = self.odom.header.stamp
+        stamp.sec, stamp.nanosec = divmod(step_ns(k, self.ts), 1_000_000_000)
+        self.publish(stamp_to_sec(stamp), stamp)
 
     def publish(self, t, stamp=None):
         tg = target_at(self.schedule, t)
         for m in (self.odom, self.radius):
             if stamp is not None:
-                m.header.stamp.sec, m.header.stamp.nanosec = stamp.sec, stamp.nanosec
+                sec, nanosec = stamp.sec, stamp.nanosec
+                m.header.stamp.sec, m.header.stamp.nanosec = sec, nanosec
             else:
                 sec_to_stamp(t, m.header.stamp)
         p = self.odom.pose.pose

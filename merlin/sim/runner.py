@@ -54,6 +54,9 @@ def parse_args(argv):
     ap.add_argument('--lockstep-timeout', type=float, metavar='S',
                     help="the sim's lockstep_timeout [s wall]: a controller silent this long "
                          'fails the run, naming it and the step (default: the file, else 10)')
+    ap.add_argument('--keep-going', action='store_true',
+                    help='fault tests: a node process that exits is reported (summary key '
+                         '"exited") and the run goes on; default: the run fails at once')
     ap.add_argument('--offline', action='store_true',
                     help='run the offline simulator instead of ROS nodes')
     ap.add_argument('--no-record', action='store_true', help='do not write the MCAP bag')
@@ -255,12 +258,16 @@ def run_ros(scn, args, out):
         log(args.quiet, f'[scenario] {scn.name}: {len(specs)} processes, logs in {out / "logs"}')
         t_wall0 = time.monotonic()
         last = 0.0
+        exited = {}
         while rec.t < duration - 1e-6:
             ex.spin_once(timeout_sec=0.1)
-            dead = procs.dead()
-            if dead:
-                label, code = dead[0]
-                raise RuntimeError(procs.failure(label, code))
+            dead = [d for d in procs.dead() if d[0] not in exited]
+            for label, code in dead:
+                if not args.keep_going or label in ('sim', 'compose0'):   # the station
+                    raise RuntimeError(procs.failure(label, code))
+                exited[label] = code
+                log(args.quiet, f'[scenario] process {label} exited with code {code} at '
+                    f't = {rec.t:.2f} s; going on (--keep-going)')
             now = time.monotonic()
             if now - t_wall0 > args.timeout:
                 raise RuntimeError(f'timed out after {args.timeout} s wall at t = {rec.t:.2f} s')
@@ -274,12 +281,13 @@ def run_ros(scn, args, out):
         # the monitor writes its summary once it has every robot's last odometry;
         # stopping it earlier would cut samples that are still in its queue
         end = time.monotonic() + 30.0
-        while not summary_file.is_file() and time.monotonic() < end and not procs.dead():
+        while not summary_file.is_file() and time.monotonic() < end and \
+                len(procs.dead()) <= len(exited):
             ex.spin_once(timeout_sec=0.05)
         # and the recording holds every controller's report of every step
         steps = int(round(duration / scn.ts)) + 1
         end = time.monotonic() + 10.0
-        while record and time.monotonic() < end and not procs.dead() and any(
+        while record and not exited and time.monotonic() < end and not procs.dead() and any(
                 rec.counts().get(t, 0) < steps for t in plug.per_step_topics(scn)):
             ex.spin_once(timeout_sec=0.05)
         usage = procs.usage()
@@ -294,6 +302,8 @@ def run_ros(scn, args, out):
     if not summary_file.is_file():
         raise RuntimeError('the monitor wrote no summary:\n' + procs.tail('monitor'))
     summary = json.loads(summary_file.read_text())
+    if exited:
+        summary['exited'] = exited
     summary['real_time_factor'] = rtf
     summary['wall_time'] = wall
     summary['peak_rss_mb'] = {k: v[0] for k, v in usage.items()}
@@ -367,6 +377,8 @@ def main(args=None):
         if a.rate < 0 or (a.free_run and not a.rate > 0):
             raise S.ScenarioError(f'--rate {a.rate} must be >= 0, and > 0 with --free-run')
         plug.check(scn)
+        if not a.offline and getattr(scn, 'offline_only', None):
+            raise S.ScenarioError(f'{scn.name}: {scn.offline_only}')
     except S.ScenarioError as exc:
         sys.stderr.write(f'merlin scenario: {exc}\n')
         return 2
