@@ -4,7 +4,6 @@ Glue shared by every merlin node: start-up, parameters, message conversion.
 Nodes stay thin adapters: they declare parameters through :func:`declare`,
 convert messages with the functions here and call the pure libraries.
 """
-import math
 import os
 import re
 import signal
@@ -592,3 +591,47 @@ class SimTimeCheck:
                 f'{", ".join(pubs)} publishes /clock but use_sim_time is false: this node '
                 'would compare sim stamps with wall time; start it with -p use_sim_time:=true')
         return pubs
+
+
+def check_parked(node):
+    """
+    Say once per step what a lockstep step parked for over a second (wall) waits for.
+
+    The timer body of a lockstep controller (follower, convoy agent): reads
+    ``node.gate`` (a :class:`merlin.sim.lockstep.StepGate`) and keeps
+    ``node.parked_since`` = ``(stamp [ns], wall time [s] or None)``.
+    """
+    import time
+    t_ns = node.gate.parked()
+    since_t, since_wall = node.parked_since
+    wall = time.monotonic()
+    if t_ns is None or t_ns != since_t:
+        node.parked_since = (t_ns, wall)
+        return
+    if since_wall is not None and wall - since_wall >= 1.0:
+        node.get_logger().warning(f'step t = {t_ns * 1e-9:.3f} s parked for '
+                                  f'{wall - since_wall:.1f} s: waiting for '
+                                  + node.gate.waiting_for())
+        node.parked_since = (t_ns, None)
+
+
+def own_watchdog(node, stop_cmd):
+    """
+    Stop the robot once when its own odometry is silent for ``node.own_timeout`` (node clock).
+
+    The timer body of a controller: reads ``node.last_own_wall`` (set on each
+    own odometry message, with ``node.watchdog_stopped = False``) and
+    publishes ``stop_cmd`` (a TwistStamped) marked ``frame_id: watchdog`` on
+    ``node.pub_cmd``.  Returns whether it stopped the robot now.
+    """
+    if node.last_own_wall is None or node.watchdog_stopped:
+        return False
+    age = now_sec(node) - node.last_own_wall
+    if age <= node.own_timeout:
+        return False
+    node.watchdog_stopped = True
+    from merlin.sim.lockstep import WATCHDOG
+    node.pub_cmd.publish(fill_cmd(stop_cmd, now_sec(node), 0.0, 0.0, frame_id=WATCHDOG))
+    node.get_logger().warning(f'own odometry silent for {age:.2f} s > own_timeout '
+                              f'{node.own_timeout} s: stopping the robot')
+    return True

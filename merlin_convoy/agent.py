@@ -140,7 +140,7 @@ class ConvoyAgent:
         return k % self.cfg.comm_every == 0
 
     def initial_message(self, t, x, y, theta):
-        """A neighbour's step-0 message: its initial pose with ``gamma0``."""
+        """Return a neighbour's step-0 message: its initial pose with ``gamma0``."""
         return Message(float(t), float(x), float(y), float(theta),
                        float(self.cfg.gamma0[0]), float(self.cfg.gamma0[1]))
 
@@ -234,6 +234,5 @@ def convoy_values(own, target, ahead, behind, out, n_agents):
 
 
 def target_of(cx, cy, vx, vy, r, r_rate):
-    """The :class:`~merlin_convoy.decentralized.Target` of one measurement (floats)."""
+    """Return the :class:`~merlin_convoy.decentralized.Target` of one measurement (floats)."""
     return Target(float(cx), float(cy), float(vx), float(vy), float(r), float(r_rate))
-

@@ -1,4 +1,4 @@
-"""
+r"""
 ``convoy_agent``: one robot of a circular convoy around a moving target (Ch. 5).
 
 Talks only to its two ring neighbours (``ahead``, counter-clockwise, and
@@ -35,13 +35,13 @@ import time
 
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import TwistStamped, Vector3Stamped
-from merlin.ros_util import (declare_table, DiagReport, fill_cmd, lockstep_qos, node_options,
-                             now_sec, odom_to_state, refuse_live_changes, run, stamp_to_sec,
-                             StartupError)
-from merlin.sim.lockstep import DirectInput, PeerInput, stamp_ns, step_ns, StepGate, WATCHDOG
+from merlin.ros_util import (check_parked, declare_table, DiagReport, fill_cmd, lockstep_qos,
+                             node_options, now_sec, odom_to_state, own_watchdog,
+                             refuse_live_changes, run, stamp_to_sec, StartupError)
+from merlin.sim.lockstep import DirectInput, PeerInput, stamp_ns, step_ns, StepGate
 from merlin.sim.model import yaw_rate
 from merlin_convoy import params as P
-from merlin_convoy.agent import ConvoyAgent, convoy_values, Message, message_step, target_of
+from merlin_convoy.agent import convoy_values, ConvoyAgent, Message, message_step, target_of
 from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
@@ -172,19 +172,8 @@ class AgentNode(Node):
 
     def check_parked(self):
         """Say once per step what a step parked for over a second (wall) waits for."""
-        t_ns = self.gate.parked()
-        since_t, since_wall = self.parked_since
-        wall = time.monotonic()
-        if t_ns is None or t_ns != since_t:
-            self.parked_since = (t_ns, wall)
-            return
-        if since_wall is not None and wall - since_wall >= 1.0:
-            self.get_logger().warning(f'step t = {t_ns * 1e-9:.3f} s parked for '
-                                      f'{wall - since_wall:.1f} s: waiting for '
-                                      + self.gate.waiting_for())
-            self.parked_since = (t_ns, None)
+        check_parked(self)
 
-    # -- free running (robots) -------------------------------------------------
     def on_target(self, msg):
         self.target = msg
 
@@ -259,17 +248,9 @@ class AgentNode(Node):
 
     def watchdog(self):
         """Own odometry silent for own_timeout (node clock): command a stop, say so once."""
-        if self.last_own_wall is None or self.watchdog_stopped:
-            return
-        age = now_sec(self) - self.last_own_wall
-        if age > self.own_timeout:
-            self.watchdog_stopped = True
+        if own_watchdog(self, self.cmd):
             self.counts['watchdog_stops'] += 1
-            self.pub_cmd.publish(fill_cmd(self.cmd, now_sec(self), 0.0, 0.0, frame_id=WATCHDOG))
-            self.get_logger().warning(f'own odometry silent for {age:.2f} s > own_timeout '
-                                      f'{self.own_timeout} s: stopping the robot')
 
-    # -- the step ----------------------------------------------------------------
     def compute(self, k, own, ahead, behind, tg, rd, note=''):
         s = odom_to_state(own)
         p, v_c = tg.pose.pose.position, tg.twist.twist.linear
@@ -323,4 +304,3 @@ def main(args=None):
 
 if __name__ == '__main__':
     raise SystemExit(main())
-

@@ -40,6 +40,7 @@ from dataclasses import dataclass
 import math
 from typing import NamedTuple
 
+from merlin.sim.model import check_finite
 from merlin_convoy.model import phi1, phi12
 import numpy as np
 
@@ -100,14 +101,7 @@ class AgentParams:
 
     def __post_init__(self):
         def num(name):
-            value = getattr(self, name)
-            try:
-                ok = math.isfinite(value)
-            except TypeError:
-                raise ValueError(f'{name} must be a real number, got {value!r}') from None
-            if not ok:
-                raise ValueError(f'{name} must be finite, got {value!r}')
-            return float(value)
+            return check_finite(name, getattr(self, name))
         for name in ('dt', 'mu', 'wheelbase', 'v_max', 'beta_max', 'r_min'):
             if num(name) <= 0:
                 raise ValueError(f'{name} must be > 0, got {getattr(self, name)}')

@@ -15,19 +15,13 @@ from dataclasses import dataclass, field
 import math
 from typing import Tuple
 
+from merlin.sim.model import check_finite
 import numpy as np
 
 TWO_PI = 2.0 * math.pi
 
 
-def _finite(name, value):
-    try:
-        ok = math.isfinite(value)
-    except TypeError:
-        raise ValueError(f'{name} must be a real number, got {value!r}') from None
-    if not ok:
-        raise ValueError(f'{name} must be finite, got {value!r}')
-    return float(value)
+_finite = check_finite
 
 
 @dataclass(frozen=True)

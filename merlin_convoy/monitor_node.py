@@ -1,4 +1,4 @@
-"""
+r"""
 ``convoy_monitor``: the convoy's metrics of a run, and its summary file.
 
 Subscribes every agent's ``odom``, ``cmd_vel`` and ``convoy`` report, and
@@ -14,7 +14,6 @@ In lockstep it reports its progress to the sim as an observer
         -p duration:=40.0 -p summary_file:=summary.json
 """
 import json
-import os
 import sys
 
 from diagnostic_msgs.msg import DiagnosticArray
@@ -22,6 +21,7 @@ from geometry_msgs.msg import TwistStamped, Vector3Stamped
 from merlin.ros_util import (declare_table, diag_values, lockstep_qos, node_options,
                              odom_to_state, refuse_live_changes, run, StartupError)
 from merlin.sim.lockstep import OBSERVED_TOPIC, ObserverProgress, stamp_ns, step_ns, WATCHDOG
+from merlin.sim.scenario import write_summary
 from merlin_convoy import params as P
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
@@ -103,6 +103,7 @@ class ConvoyMonitorNode(Node):
     def on_report(self, r, msg):
         self.observe(f'/{r}/convoy', msg.header.stamp)
         self.report[r] = msg                  # parsed at the end (its counters)
+        self.check_final()
 
     def on_target(self, msg):
         p = msg.pose.pose.position
@@ -137,7 +138,9 @@ class ConvoyMonitorNode(Node):
             return
         last = int(round(self.duration / self.ts))
         if last not in self.target or last not in self.radius or not all(
-                last in self.odom[r] and (last in self.cmd[r] or self.silent(r, last))
+                last in self.odom[r] and (last in self.cmd[r] and self.report[r] is not None
+                                          and self._k(self.report[r].header.stamp) >= last
+                                          or self.silent(r, last))
                 for r in self.robots):
             return
         self.final = True
@@ -176,10 +179,7 @@ class ConvoyMonitorNode(Node):
     def write_summary(self):
         s = self.summary()
         if self.summary_file:
-            tmp = self.summary_file + '.tmp'
-            with open(tmp, 'w') as fh:
-                json.dump(s, fh, indent=2)
-            os.replace(tmp, self.summary_file)      # readers never see half a file
+            write_summary(self.summary_file, s)
         return s
 
     def close(self):

@@ -263,7 +263,7 @@ def simulate(config):
 
 def default_windows(phase_starts, duration, settle=5.0):
     """Settled windows: from ``settle`` s after each phase start to the next start (or the end)."""
-    ends = list(phase_starts[1:]) + [duration]
+    ends = [min(e, duration) for e in list(phase_starts[1:]) + [duration]]
     return [[float(s + settle), float(e)] for s, e in zip(phase_starts, ends) if s + settle < e]
 
 

@@ -1,5 +1,7 @@
 """
-Parameter tables and pure validators of the convoy nodes (``convoy_agent``, ``target``, ``convoy_monitor``).
+Parameter tables and pure validators of the convoy nodes.
+
+The nodes are ``convoy_agent``, ``target`` and ``convoy_monitor``.
 
 As for the formation (:mod:`merlin_formation.params`): each node declares
 exactly the parameters listed here, with description, unit and range, and

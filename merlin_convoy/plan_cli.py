@@ -63,7 +63,7 @@ def check_args(a):
 
 
 def gamma_yaml(gamma, source):
-    """The params file text that puts the agents in centralized mode with ``gamma``."""
+    """Return the params file text that puts the agents in centralized mode with ``gamma``."""
     import yaml
     doc = {'/**/convoy_agent': {'ros__parameters': {
         'mode': 'centralized', 'gamma_star': [float(g) for g in gamma]}}}

@@ -25,7 +25,7 @@ from typing import Dict, List, Optional, Tuple
 from merlin.sim import params as SP
 from merlin.sim.model import Limits
 from merlin.sim.scenario import (composed, meta_of, node_params, NodeSpec, number,
-                                 ScenarioError, unknown_keys)
+                                 ScenarioBase, ScenarioError, unknown_keys)
 from merlin_convoy import params as CP
 from merlin_convoy.agent import AgentConfig
 from merlin_convoy.model import on_circle, Schedule
@@ -45,7 +45,7 @@ STATION = ('sim', 'target', 'convoy_monitor')
 
 
 @dataclass
-class ConvoyScenario:
+class ConvoyScenario(ScenarioBase):
     """A validated convoy scenario (see the module docstring)."""
 
     name: str
@@ -63,16 +63,7 @@ class ConvoyScenario:
     offline_case: Optional[str] = None
     doc: dict = field(default_factory=dict, repr=False)
     params_file: Optional[Path] = None
-
-    def __post_init__(self):
-        if self.params_file is None:
-            self.params_file = self.path
-
-    @property
-    def controller(self):
-        """Return the plug-in module that ``merlin scenario`` calls."""
-        from merlin_convoy import scenario_plugin
-        return scenario_plugin
+    PLUGIN = 'merlin_convoy.scenario_plugin'
 
     def neighbours(self, robot):
         """``(ahead, behind)`` of ``robot`` on the ring (CCW order of :attr:`robots`)."""
@@ -172,19 +163,19 @@ def from_doc(doc, path, seed=None, agents=None):
 
 
 def with_options(scn, seed=None, agents=None):
-    """The same scenario with ``--seed`` and ``--agents`` applied."""
+    """Return the same scenario with ``--seed`` and ``--agents`` applied."""
     out = from_doc(scn.doc, scn.path, seed=seed, agents=agents)
     return replace(out, params_file=None) if scn.params_file == scn.path else out
 
 
 def params_doc(scn):
     """
-    The params file of every node: the scenario file plus what the run decided.
+    Return the params file of every node: the scenario file plus what the run decided.
 
     Appended after the file's own keys (rcl applies later keys last): the
     sim's robots and initial poses, every agent's neighbours and ``agents``.
     """
-    doc = {k: v for k, v in scn.doc.items()}
+    doc = dict(scn.doc)
     sim = {'robots': list(scn.robots)}
     for r in scn.robots:
         sim[r] = {'initial_pose': [float(c) for c in scn.initial[r]]}

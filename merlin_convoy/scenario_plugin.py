@@ -110,7 +110,7 @@ def plot_bag(scn, bag, out):
 
 
 def format_summary(summary):
-    """The convoy metrics as a short table (lengths in m, angles in deg)."""
+    """Return the convoy metrics as a short table (lengths in m, angles in deg)."""
     if 'radial_rms' not in summary:
         return json.dumps(summary, indent=2)
     deg = 180.0 / math.pi

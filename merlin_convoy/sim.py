@@ -31,14 +31,14 @@ import numpy as np
 
 
 def target_at(schedule, t):
-    """The target measurement at ``t`` [s] as the ``target`` node publishes it."""
+    """Return the target measurement at ``t`` [s] as the ``target`` node publishes it."""
     c, fc = schedule.c(t), schedule.f_c(t)
     return target_of(c[0], c[1], fc[0], fc[1], schedule.r(t), schedule.f_r(t))
 
 
 def applied(v_cmd, omega_cmd, beta_last, limits):
     """
-    What the sim applies for ``cmd_vel`` ``(v, omega)``: ``(v, beta, omega, beta_state)``.
+    Return what the sim applies for ``cmd_vel`` ``(v, omega)``: ``(v, beta, omega, state)``.
 
     The speed, steering and yaw rate after (3.5), and the steering state the
     sim keeps for the next step (:func:`merlin.sim.model.apply_command`).

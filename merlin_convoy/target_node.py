@@ -1,4 +1,4 @@
-"""
+r"""
 ``target``: a virtual target that follows a schedule of phases (Sec. 5.5.2, 5.6).
 
 Publishes ``odom`` (``nav_msgs/Odometry``: position ``c(t)``, heading along

@@ -48,9 +48,10 @@ import time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PointStamped
 from geometry_msgs.msg import TwistStamped
-from merlin.ros_util import (declare_table, DiagReport, fill_cmd, lockstep_qos, node_options,
-                             now_sec, odom_to_state, run, set_result, StartupError, updated)
-from merlin.sim.lockstep import ACK_SUFFIX, AckedInput, DirectInput, stamp_ns, StepGate, WATCHDOG
+from merlin.ros_util import (check_parked, declare_table, DiagReport, fill_cmd, lockstep_qos,
+                             node_options, now_sec, odom_to_state, own_watchdog, run,
+                             set_result, StartupError, updated)
+from merlin.sim.lockstep import ACK_SUFFIX, AckedInput, DirectInput, stamp_ns, StepGate
 from merlin_formation import params as P
 from merlin_formation.control import Follower
 from merlin_formation.monitoring import (desired_position, Every, frame_prefix, VALUE_NAMES,
@@ -193,28 +194,11 @@ class FollowerNode(Node):
 
     def check_parked(self):
         """Say once per step what a step parked for over a second (wall) waits for."""
-        t_ns = self.gate.parked()
-        since_t, since_wall = self.parked_since
-        wall = time.monotonic()
-        if t_ns is None or t_ns != since_t:
-            self.parked_since = (t_ns, wall)
-            return
-        if since_wall is not None and wall - since_wall >= 1.0:
-            self.get_logger().warning(f'step t = {t_ns * 1e-9:.3f} s parked for '
-                                      f'{wall - since_wall:.1f} s: waiting for '
-                                      + self.gate.waiting_for())
-            self.parked_since = (t_ns, None)
+        check_parked(self)
 
     def watchdog(self):
         """Own odometry silent for own_timeout (node clock): command a stop, say so once."""
-        if self.last_own_wall is None or self.watchdog_stopped:
-            return
-        age = now_sec(self) - self.last_own_wall
-        if age > self.own_timeout:
-            self.watchdog_stopped = True
-            self.pub_cmd.publish(fill_cmd(self.cmd, now_sec(self), 0.0, 0.0, frame_id=WATCHDOG))
-            self.get_logger().warning(f'own odometry silent for {age:.2f} s > own_timeout '
-                                      f'{self.own_timeout} s: stopping the robot')
+        own_watchdog(self, self.cmd)
 
     def report(self, cmd):
         cfg = self.follower.cfg

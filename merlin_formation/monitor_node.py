@@ -11,15 +11,14 @@ std of rho and alpha after ``settle_time``) to ``summary_file`` as JSON.
     ros2 run merlin monitor --ros-args -p robots:=[merlin1,merlin2,merlin3] \
         -p links:=[merlin1>merlin2,merlin1>merlin3]
 """
-import json
 import math
-import os
 import sys
 
 from diagnostic_msgs.msg import DiagnosticArray
 from merlin.ros_util import (declare_table, diag_values, node_options, odom_to_state,
                              refuse_live_changes, run, SimTimeCheck, stamp_to_sec, StartupError)
 from merlin.sim.lockstep import OBSERVED_TOPIC, ObserverProgress, stamp_ns
+from merlin.sim.scenario import write_summary
 from merlin_formation import params as P
 from merlin_formation.history import StateHistory
 from merlin_formation.model import formation_outputs
@@ -186,10 +185,7 @@ class MonitorNode(Node):
     def write_summary(self):
         s = self.summary()
         if self.summary_file:
-            tmp = self.summary_file + '.tmp'
-            with open(tmp, 'w') as fh:
-                json.dump(s, fh, indent=2)
-            os.replace(tmp, self.summary_file)      # readers never see half a file
+            write_summary(self.summary_file, s)
         return s
 
     def close(self):

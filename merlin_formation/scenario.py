@@ -16,7 +16,7 @@ from typing import Dict, List, Optional, Tuple
 
 from merlin.sim.scenario import (  # noqa: F401 - the shared file format, re-exported
     composed, config_dir, key_matches, list_scenarios, META, meta_of, node_params, NodeSpec,
-    number, read, resolve, ScenarioError, unknown_keys)
+    number, read, resolve, ScenarioBase, ScenarioError, unknown_keys)
 from merlin_formation import params as P
 from merlin_formation.control import FollowerConfig
 from merlin_formation.delay import DelayConfig
@@ -32,7 +32,7 @@ class Link:
 
 
 @dataclass
-class Scenario:
+class Scenario(ScenarioBase):
     name: str
     path: Path
     description: str
@@ -51,16 +51,7 @@ class Scenario:
     cmd_timeout: float = 0.5
     doc: dict = field(default_factory=dict, repr=False)
     params_file: Optional[Path] = None      # what the nodes load; None: ``path``
-
-    def __post_init__(self):
-        if self.params_file is None:
-            self.params_file = self.path
-
-    @property
-    def controller(self):
-        """Return the plug-in module that ``merlin scenario`` calls (:mod:`.scenario_plugin`)."""
-        from merlin_formation import scenario_plugin
-        return scenario_plugin
+    PLUGIN = 'merlin_formation.scenario_plugin'
 
     def link_of(self, follower):
         return next(lk for lk in self.links if lk.follower == follower)

@@ -85,11 +85,11 @@ def test_a_nan_pose_never_reaches_the_wheels():
 
 
 @pytest.mark.parametrize('kw, msg', [
-    (dict(comm_every=0), 'comm_every = 0 must be an integer >= 1 step'),
-    (dict(gamma0=(2.5, 0.0)), 'gamma0 v = 2.5 is outside [v_min, v_max] = [0.0, 2.0] m/s'),
-    (dict(gamma0=(0.4, 0.31)), 'gamma0 beta = 0.31 is outside +-beta_max = +-0.3 rad'),
-    (dict(comm_every=20, stale_after=0.19), 'stale_after = 0.19 s must be >= comm_every * ts'),
-    (dict(mode='locker'), "mode = 'locker' is not one of decentralized, centralized"),
+    ({'comm_every': 0}, 'comm_every = 0 must be an integer >= 1 step'),
+    ({'gamma0': (2.5, 0.0)}, 'gamma0 v = 2.5 is outside [v_min, v_max] = [0.0, 2.0] m/s'),
+    ({'gamma0': (0.4, 0.31)}, 'gamma0 beta = 0.31 is outside +-beta_max = +-0.3 rad'),
+    ({'comm_every': 20, 'stale_after': 0.19}, 'stale_after = 0.19 s must be >= comm_every * ts'),
+    ({'mode': 'locker'}, "mode = 'locker' is not one of decentralized, centralized"),
 ])
 def test_bad_agent_settings_are_refused_naming_the_bound(kw, msg):
     with pytest.raises(ValueError, match=re.escape(msg)):
@@ -150,8 +150,7 @@ def test_convoy_scenario_files_refuse_bad_keys_and_values(tmp_path):
     with pytest.raises(S.ScenarioError, match='agents = 2 must be >= 3'):
         load(lambda d: d['merlin_scenario']['ros__parameters'].update(agents=2))
     with pytest.raises(S.ScenarioError, match='ts = 0.02 s must equal the sim ts = 0.01 s'):
-        load(lambda d: d.update({'/**/convoy_agent': dict(d['/**/convoy_agent'], ros__parameters=dict(
-            d['/**/convoy_agent']['ros__parameters'], ts=0.02))}))
+        load(lambda d: d['/**/convoy_agent']['ros__parameters'].update(ts=0.02))
     with pytest.raises(S.ScenarioError, match="placement = 'grid' is not one of"):
         load(lambda d: d['merlin_scenario']['ros__parameters'].update(placement='grid'))
     with pytest.raises(S.ScenarioError, match="controller = 'swarm' is not one of convoy, "
@@ -200,7 +199,8 @@ def test_merlin_scenario_offline_prints_the_convoy_summary_keys(tmp_path):
     for key in ('radial_rms', 'radial_max', 'spacing_max', 'min_distance', 'effort', 'agents',
                 'windows'):
         assert key in s
-    assert s['windows'] == [[5.0, 10.0]]
+    # the windows of the phases that lie inside the 12 s (the later ones are empty: null)
+    assert s['windows'][0] == [5.0, 10.0] and s['radial_rms'] is not None
     assert set(s['agents']) == {'merlin1', 'merlin2', 'merlin3'}
 
 

@@ -65,7 +65,7 @@ def test_convoy_over_dds_in_lockstep_equals_offline_exactly(tmp_path, scenario, 
     assert code == 0, run.explain(f'merlin scenario exited with {code}')
     c = sim_counts(run.out)
     steps = int(round(float(args[1] if args else 40.0) / 0.01))
-    assert c['lockstep_timeouts'] == 0 and c['dropped'] == 0, run.explain(f'sim counts {c}')
+    assert c['lockstep_timeouts'] == 0 and c['dropped_robots'] == 0, run.explain(f'sim counts {c}')
     assert c['late_answers'] == 0 and c['early_answers'] == 0, run.explain(f'sim counts {c}')
     assert c['steps'] == steps, run.explain(f'sim counts {c}')
     got = json.loads(run.stdout.strip().splitlines()[-1])
@@ -88,6 +88,19 @@ def _series(out, robots):
     xy = np.stack([odom[r][:n, 1:3] for r in robots], axis=1)       # (T, N, 2)
     c = odom['target'][:n, 1:3]
     return t, xy, c
+
+
+def assert_clear_and_spread(run, robots, live):
+    """Nobody closer than 0.5 m; from t = 9 s spread within 10 deg, ``live`` within 0.2 m."""
+    t, xy, c = _series(run.out, robots)
+    d = np.linalg.norm(xy[:, :, None] - xy[:, None], axis=-1)
+    d[:, range(3), range(3)] = np.inf
+    assert d.min() > 0.5, run.explain(f'cars came {d.min():.3f} m close')
+    end = t >= 9.0
+    assert np.degrees(_spacing(xy[end], c[end])).max() < 10.0, run.explain('not re-spread')
+    if live:
+        radial = np.hypot(*(xy[end][:, live] - c[end][:, None]).transpose(2, 0, 1)) - 2.0
+        assert np.abs(radial).max() < 0.2, run.explain(f'radial error {np.abs(radial).max():.3f}')
 
 
 def _spacing(xy, c):
@@ -119,14 +132,7 @@ def test_an_agent_killed_mid_run_its_neighbours_keep_clear_and_the_ring_re_sprea
     for r in ('merlin1', 'merlin3'):
         log = (run.out / 'logs' / f'{r}_convoy_agent.log').read_text()
         assert 'merlin2 silent: taken as a stopped car' in log, log_tails(run.out)
-    t, xy, c = _series(run.out, robots)
-    d = np.linalg.norm(xy[:, :, None] - xy[:, None], axis=-1)
-    d[:, range(3), range(3)] = np.inf
-    assert d.min() > 0.5, run.explain(f'cars came {d.min():.3f} m close')
-    end = t >= 9.0
-    assert np.degrees(_spacing(xy[end], c[end])).max() < 10.0, run.explain('not re-spread')
-    radial = np.hypot(*(xy[end][:, [0, 2]] - c[end][:, None]).transpose(2, 0, 1)) - 2.0
-    assert np.abs(radial).max() < 0.2, run.explain(f'radial error {np.abs(radial).max():.3f} m')
+    assert_clear_and_spread(run, robots, live=[0, 2])
 
 
 def test_a_neighbours_gamma_going_stale_is_handled_and_recovered(tmp_path):
@@ -154,12 +160,7 @@ def test_a_neighbours_gamma_going_stale_is_handled_and_recovered(tmp_path):
         assert 'merlin2 silent: taken as a stopped car' in log, log_tails(run.out)
         assert log.rindex('both neighbours fresh again') > log.index('merlin2 silent'), \
             log_tails(run.out)
-    t, xy, c = _series(run.out, robots)
-    d = np.linalg.norm(xy[:, :, None] - xy[:, None], axis=-1)
-    d[:, range(3), range(3)] = np.inf
-    assert d.min() > 0.5, run.explain(f'cars came {d.min():.3f} m close')
-    end = t >= 9.0
-    assert np.degrees(_spacing(xy[end], c[end])).max() < 10.0, run.explain('not re-spread')
+    assert_clear_and_spread(run, robots, live=[])
 
 
 def test_spacing_helper_knows_balanced_rings():

@@ -351,8 +351,11 @@ class PeerInput:
         ``None`` when it needs none (the first step, which starts from the
         initial values).
 
+    Notes
+    -----
     :meth:`take` returns ``[payload]`` of the required stamp (``[]`` when
     none is required) and forgets older messages.
+
     """
 
     __slots__ = ('name', 'required', 'items', 'newest', 'duplicates')

@@ -389,7 +389,7 @@ def main(args=None):
         return code
     summary['scenario'] = scn.name
     summary['out'] = str(out)
-    (out / 'summary.json').write_text(json.dumps(summary, indent=2))
+    S.write_summary(out / 'summary.json', summary)
     if a.json:
         print(json.dumps(summary))
     else:

@@ -302,3 +302,41 @@ def composed(specs, n, station=STATION):
     groups = [station] + [[s for ns in list(by_ns)[i::n] for s in by_ns[ns]] for i in range(n)]
     return [NodeSpec('compose', 'compose', '', arguments=tuple(g), nodes=len(g),
                      label=f'compose{i}') for i, g in enumerate(groups) if g]
+
+
+def write_summary(path, summary):
+    """
+    Write a run's summary as JSON to ``path`` (the one writer of ``summary.json``).
+
+    Written to a temporary file first and renamed: a reader (the runner
+    waiting for the monitor) never sees half a file.
+    """
+    import json
+    path = str(path)
+    tmp = path + '.tmp'
+    with open(tmp, 'w') as fh:
+        json.dump(summary, fh, indent=2)
+    os.replace(tmp, path)
+    return summary
+
+
+class ScenarioBase:
+    """
+    What ``merlin scenario`` reads of any controller's scenario (a dataclass mixin).
+
+    The dataclass has ``name``, ``path``, ``duration`` [s], ``ts`` [s],
+    ``robots`` and ``params_file`` (what the nodes load; ``None`` means the
+    scenario file itself); :attr:`PLUGIN` names the plug-in module.
+    """
+
+    PLUGIN = ''
+
+    def __post_init__(self):
+        if self.params_file is None:
+            self.params_file = self.path
+
+    @property
+    def controller(self):
+        """Return the plug-in module that ``merlin scenario`` calls (:attr:`PLUGIN`)."""
+        import importlib
+        return importlib.import_module(self.PLUGIN)
