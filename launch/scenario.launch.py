@@ -4,7 +4,7 @@ Start any merlin scenario on a ROS install: every node in its own process.
     ros2 launch merlin scenario.launch.py scenario:=v_formation
     ros2 launch merlin scenario.launch.py scenario:=/path/to/my_robots.yaml
 
-The node list comes from ``merlin_formation.scenario.node_specs``, the same
+The node list comes from the controller plug-in's ``node_specs``, the same
 code the ``merlin scenario`` runner uses (tested without ``launch``).  The
 runner additionally records an MCAP bag and prints the summary; with launch,
 use ``ros2 bag record`` and the monitor's ``summary_file`` for that.
@@ -13,7 +13,7 @@ from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, OpaqueFunction
 from launch.substitutions import LaunchConfiguration
 
-from merlin_formation.launch_actions import scenario_actions
+from merlin.sim.launch_actions import scenario_actions
 
 
 def _setup(context):

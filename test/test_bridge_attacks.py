@@ -81,7 +81,8 @@ def test_recording_replayed_into_a_restarted_emulator_is_refused(ros, procs, pee
         recording.append(station.tx.pack(CommandFrame, to_us(time.time()), 1.0, 0.0))
         station.send(recording[-1], target)
     start = time.monotonic()
-    ros.spin_until(lambda: time.monotonic() - start >= 3.0 and
+    # 3 s and at least 25 commands (a loaded machine runs the 0.1 s timer late)
+    ros.spin_until(lambda: time.monotonic() - start >= 3.0 and len(recording) >= 25 and
                    station.of(StateFrame, lambda f: f.v == 1.0),
                    'the robot driving at 1 m/s for 3 s', [emu], also=every(0.1, command))
     assert len(recording) >= 25

@@ -101,15 +101,16 @@ def test_robot_launch_defaults_are_shipped_files():
 def test_scenario_launch_uses_the_runner_s_node_list():
     tree = ast.parse((LAUNCH / 'scenario.launch.py').read_text())
     assert _calls(tree, 'scenario_actions')
-    src = (ROOT / 'merlin_formation' / 'launch_actions.py').read_text()
-    assert 'S.node_specs(' in src and 'S.load(' in src
+    src = (ROOT / 'merlin' / 'sim' / 'launch_actions.py').read_text()
+    assert 'plug.node_specs(' in src and 'S.load(' in src and 'plug.params_file(' in src
 
 
 def test_launch_descriptions_build_where_launch_ros_is_installed():
     pytest.importorskip('launch_ros', reason='launch_ros is not on PyPI (ROS installs only); '
                                              'the files are checked with ast above')
-    from merlin_formation.launch_actions import scenario_actions
+    from merlin.sim.launch_actions import scenario_actions
     assert len(scenario_actions('v_formation')) == len(S.node_specs(S.load('v_formation')))
+    assert len(scenario_actions('convoy_experiment')) == 6     # sim, target, 3 agents, monitor
     for name in ('scenario.launch.py', 'robot.launch.py'):
         spec = importlib.util.spec_from_file_location(name.replace('.', '_'), LAUNCH / name)
         mod = importlib.util.module_from_spec(spec)
