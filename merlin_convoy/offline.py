@@ -191,8 +191,29 @@ def min_distances(x, y, chunk=256):
     return out
 
 
-def simulate(config):
-    """Run one offline convoy; returns a :class:`Result`."""
+def _step_one_by_one(x, y, th, v, b, msg, age, valid, ahead, behind, target, params):
+    """Alg. 3 step as N separate :func:`agent_step` calls on Python floats (one per node)."""
+    N = x.size
+    out = np.empty((3, N))
+    for i in range(N):
+        a, h = int(ahead[i]), int(behind[i])
+        res = agent_step(Pose(float(x[i]), float(y[i]), float(th[i])), (float(v[i]), float(b[i])),
+                         Neighbour(*(float(m[a]) for m in msg[:5]), float(age[a]), bool(valid[a])),
+                         Neighbour(*(float(m[h]) for m in msg[:5]), float(age[h]), bool(valid[h])),
+                         target, params)
+        out[:, i] = res.v, res.beta, res.J
+    return out[0], out[1], out[2]
+
+
+def simulate(config, batch=True):
+    """
+    Run one offline convoy; returns a :class:`Result`.
+
+    ``batch=True`` makes one :func:`agent_step` call per step for all agents
+    (numpy over the agent axis); ``batch=False`` makes one call per agent
+    with scalar inputs, as one node per robot does.  Both give bit-identical
+    results (``test/test_convoy_offline.py``).
+    """
     cfg = config
     N, dt, sch = cfg.N, cfg.dt, cfg.schedule
     steps = int(round(cfg.duration / dt))
@@ -226,11 +247,17 @@ def simulate(config):
         if cfg.strategy == 'decentralized':
             age = t - msg[5]
             valid = age <= cfg.stale_after + 1e-9
-            res = agent_step(Pose(x, y, th), (v, b),
-                             Neighbour(*(m[ahead] for m in msg[:5]), age[ahead], valid[ahead]),
-                             Neighbour(*(m[behind] for m in msg[:5]), age[behind], valid[behind]),
-                             Target(c[0], c[1], fc[0], fc[1], r, fr), P)
-            v, b, J = res.v, res.beta, res.J
+            tg = Target(c[0], c[1], fc[0], fc[1], r, fr)
+            if batch:
+                res = agent_step(Pose(x, y, th), (v, b),
+                                 Neighbour(*(m[ahead] for m in msg[:5]), age[ahead], valid[ahead]),
+                                 Neighbour(*(m[behind] for m in msg[:5]), age[behind],
+                                           valid[behind]), tg, P)
+                v, b, J = res.v, res.beta, res.J
+            else:
+                # one call per agent, as the nodes make them (agent 0 first; each call uses
+                # only step k - 1 messages, so the order does not change the numbers)
+                v, b, J = _step_one_by_one(x, y, th, v, b, msg, age, valid, ahead, behind, tg, P)
             if cfg.silent:
                 v = np.where(t < silent_from, v, 0.0)         # a silent agent has stopped
         else:
