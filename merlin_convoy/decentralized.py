@@ -37,6 +37,7 @@ Variants (see docs/convoy.md):
     measured ``f_c`` and ``f_r`` (removes the lag on radius ramps).
 """
 from dataclasses import dataclass
+import functools
 import math
 from typing import NamedTuple
 
@@ -201,6 +202,96 @@ def neighbour_arc(nb, s, ell):
     return z, _col(nb.theta) + w * t
 
 
+@functools.lru_cache(maxsize=32)
+def _grid(dt, K):
+    """
+    Horizon ``s_k = k dt`` (``k = 1..K``) and its block split for :func:`_cis_grid`.
+
+    ``k - 1 = q R + r`` with ``R`` a divisor of ``K`` near ``sqrt(K)`` (20 for
+    ``K = 200``; ``K`` itself when it is prime), so ``w s_k = w dt (r + 1) +
+    w dt R q``.  Returns read-only ``(s, dt (r + 1), dt R q)``.
+    """
+    root = math.isqrt(K)
+    R = next((r for r in range(max(root, 1), K + 1) if K % r == 0), K)
+    out = (dt * np.arange(1, K + 1), dt * np.arange(1, R + 1), dt * R * np.arange(K // R))
+    for a in out:
+        a.setflags(write=False)
+    return out
+
+
+def _cis_grid(w, dt, K):
+    """
+    ``cos(w s_k)`` and ``sin(w s_k)`` on the horizon grid, shape ``w.shape[:-1] + (K,)``.
+
+    numpy's float64 ``cos``/``sin`` are scalar loops (about 7 ns per value
+    here); the angle-addition formulas over the blocks of :func:`_grid`
+    evaluate ``R + K / R`` of them per agent instead of ``K`` (30 instead of
+    200), within a few units in the last place of the direct values.
+    """
+    _, s_r, s_q = _grid(dt, K)
+    a_r, a_q = w * s_r, w * s_q                                     # [rad]
+    cr, sr = np.cos(a_r)[..., None, :], np.sin(a_r)[..., None, :]
+    cq, sq = np.cos(a_q)[..., :, None], np.sin(a_q)[..., :, None]
+    c = cq * cr
+    c -= sq * sr
+    sn = sq * cr
+    sn += cq * sr
+    shape = a_r.shape[:-1] + (K,)
+    return c.reshape(shape), sn.reshape(shape)
+
+
+def _arc_terms(w, s, c, sn, second=True):
+    """
+    The arc integrals at ``a = w s`` in real arithmetic, from ``c = cos a`` and ``sn = sin a``.
+
+    Returns ``F = s phi1(i a) = int_0^s e^{i w u} du`` and, if ``second``,
+    ``H = s^2 phi2(i a) = int_0^s u e^{i w u} du``, as
+    ``(F.real, F.imag, H.real, H.imag)``:
+    ``F = (sin a + i (1 - cos a)) / w`` and
+    ``H = ((cos a + a sin a - 1) + i (sin a - a cos a)) / w^2``; where
+    ``|a| < 0.01`` the Taylor series of :func:`merlin_convoy.model.phi12`
+    (error below 1e-15) replace the cancelling quotients.  ``w`` is
+    ``(..., 1)``; ``s`` is either the horizon grid ``(K,)`` (then ``|a|``
+    grows along it and only the first columns can be small) or of ``w``'s
+    shape.  Every operation is elementwise, so a batch of agents gives each
+    agent's numbers bit for bit (``test/test_convoy_offline.py``).
+    """
+    a = w * s
+    iw = 1.0 / np.where(w == 0.0, 1.0, w)                           # [s/rad], w = 0 is all series
+    Fr = sn * iw
+    Fi = np.subtract(1.0, c)
+    Fi *= iw
+    Hr = Hi = None
+    if second:
+        iw2 = iw * iw
+        Hr = a * sn
+        Hr += c
+        Hr -= 1.0
+        Hr *= iw2
+        Hi = a * c
+        np.subtract(sn, Hi, out=Hi)
+        Hi *= iw2
+    if np.ndim(s) == 1 and a.shape[-1] == len(s):
+        # |w_i| s_k >= min|w| s_k in floating point too: no column past n holds a small a
+        n = int(np.count_nonzero(np.abs(np.abs(w).min() * s) < 1e-2))
+    else:
+        n = a.shape[-1]
+    if n:
+        a_s = a[..., :n]
+        sm = np.abs(a_s) < 1e-2
+        s_s = np.broadcast_to(s, a.shape)[..., :n]
+        a2 = a_s * a_s
+        a4 = a2 * a2
+        Fr[..., :n] = np.where(sm, s_s * (1.0 - a2 / 6.0 + a4 / 120.0), Fr[..., :n])
+        Fi[..., :n] = np.where(sm, s_s * (a_s * (0.5 - a2 / 24.0 + a4 / 720.0)), Fi[..., :n])
+        if second:
+            s2 = s_s * s_s
+            Hr[..., :n] = np.where(sm, s2 * (0.5 - a2 / 8.0 + a4 / 144.0), Hr[..., :n])
+            Hi[..., :n] = np.where(sm, s2 * (a_s * (1.0 / 3.0 - a2 / 30.0 + a4 / 840.0)),
+                                   Hi[..., :n])
+    return Fr, Fi, Hr, Hi
+
+
 def cost_and_gradient(own, gamma, ahead, behind, target, params):
     """
     Cost ``J_i`` of (5.35) and its exact gradient w.r.t. ``gamma_i = [v_i, beta_i]``.
@@ -216,90 +307,147 @@ def cost_and_gradient(own, gamma, ahead, behind, target, params):
     * (5.33b) ``Psi_i2`` per ``params.balance_cost``.
 
     Returns ``(J, dJ/dv, dJ/dbeta)``, each of the batch shape.
+
+    The costs depend only on distances and angle differences, so they are
+    evaluated in the agent's frame at ``t = 0`` (origin at its pose,
+    x axis along ``theta_i``): its arc (5.19) is then ``z = v F(s)``,
+    ``theta = w s`` with ``F = int_0^s e^{i w u} du``, and the target and
+    neighbours are rotated once per agent.  Everything is real arithmetic
+    on ``(x, y)`` pairs: numpy's complex multiply uses fused multiply-adds
+    in its SIMD loop but not for numpy scalars, while real ``+ - * /`` are
+    exactly rounded in every code path, so one agent's numbers are the same
+    alone and in a batch.  The chain rule is summed over the horizon before
+    it is scaled: with ``z_v = F + v w_v F_w``, ``z_b = v w_b F_w``
+    (``F_w = dF/dw = i H``, ``H = int_0^s u e^{i w u} du``),
+    ``theta_v = s w_v`` and ``theta_b = s w_b``,
+    ``dJ/dv = dt sum(dL/dv|_explicit + <G, F>) + w_v M`` and
+    ``dJ/dbeta = w_b M`` with ``M = dt sum(v <G, F_w> + L_theta s)``.
     """
     P = params
     r1, r2, r3, r4, r5 = P.weights
-    ell, dt = P.wheelbase, P.dt
-    s = P.horizon                                                   # [s], (K,)
+    ell, dt, K = P.wheelbase, P.dt, P.K
+    s = _grid(dt, K)[0]                                             # [s], (K,)
     v, beta = _col(gamma[0]), _col(gamma[1])
-    th0 = _col(own.theta)
+    x0, y0, th0 = _col(own.x), _col(own.y), _col(own.theta)
     tb = np.tan(beta)
     w = v * tb / ell                                                # Eq. (2.20) [rad/s]
     w_v, w_b = tb / ell, v * (1.0 + tb * tb) / ell                  # dw/dv, dw/dbeta
-    rot = np.exp(1j * th0)
-    ws = w * s
-    p1, p2 = phi12(ws)
-    E = s * rot * p1                                                # int_0^s e^{i theta(u)} du
-    E_w = 1j * s * s * rot * p2                                     # dE/dw
-    z = _col(own.x) + 1j * _col(own.y) + v * E                      # Eq. (5.19) own arc [m]
-    z_v = E + v * E_w * w_v
-    z_b = v * E_w * w_b
-    th = th0 + ws                                                   # Eq. (5.19) [rad]
-    th_v, th_b = s * w_v, s * w_b
-    # e^{i theta(s)} = e^{i theta0} e^{i w s}, with e^{i w s} = 1 + i w s phi1(i w s)
-    eith = rot * (1.0 + 1j * ws * p1)
+    cr, sr = np.cos(th0), np.sin(th0)
 
-    cv = target.vx if P.target_prediction == 'constant_velocity' else 0.0
-    cw = target.vy if P.target_prediction == 'constant_velocity' else 0.0
-    rr = target.r_rate if P.target_prediction == 'constant_velocity' else 0.0
-    c = _col(target.cx) + 1j * _col(target.cy) + (_col(cv) + 1j * _col(cw)) * s
+    def local(px, py):
+        """Rotate ``p - p_i(0)`` by ``-theta_i(0)``: the agent's frame [m]."""
+        px, py = px - x0, py - y0
+        return cr * px + sr * py, cr * py - sr * px
+
+    cs, sn = _cis_grid(w, dt, K)                                    # e^{i theta(s)} in the frame
+    Fr, Fi, Hr, Hi = _arc_terms(w, s, cs, sn)
+    zx, zy = v * Fr, v * Fi                                         # Eq. (5.19) own arc [m]
+
+    pred = P.target_prediction == 'constant_velocity'
+    c0x, c0y = local(_col(target.cx), _col(target.cy))              # target now [m]
+    dx, dy = zx - c0x, zy - c0y                                     # delta = z - c
+    cvx = cvy = 0.0
+    if pred:                                                        # c(s) = c + f_c s [m]
+        vx, vy = _col(target.vx), _col(target.vy)
+        cvx, cvy = cr * vx + sr * vy, cr * vy - sr * vx
+        dx -= cvx * s
+        dy -= cvy * s
+    rr = target.r_rate if pred else 0.0
     r_end = np.maximum(P.r_min, np.asarray(target.r, float) + np.asarray(rr, float) * P.t_f)
 
-    delta = z - c
-    d2 = (delta * delta.conjugate()).real
+    d2 = dx * dx
+    d2 += dy * dy
+    inv_d2 = 1.0 / d2
     d = np.sqrt(d2)
-    idelta_d2 = 1j * delta / d2                                     # d atan2 / d(x, y), as complex
-    # (5.29b) spinning cost and its partials
-    L1 = 0.5 * r1 * v * v / d2
-    G = -r1 * v * v / (d2 * d2) * delta                             # dL1/d(x + iy)
-    dLv_explicit = r1 * v / d2
-    # (5.30b) heading cost: theta - theta_d = theta - atan2(delta) - pi/2, so
-    # cos(theta - theta_d) = Im(e^{i theta} conj(delta)) / d and sin(..) = -Re(..) / d
-    q = eith * delta.conjugate() / d
-    sin_e = -q.real
-    L2 = -0.5 * r2 * q.imag
-    Lth = 0.5 * r2 * sin_e
-    G = G - 0.5 * r2 * sin_e * idelta_d2
-    # (5.31b) collision cost with each valid neighbour
-    L3 = 0.0
-    nbs = []
+    inv_d = 1.0 / d
+    # (5.30b) heading cost: cos(theta - theta_d) = (e_y dx - e_x dy) / d, sin(..) = -(e.delta) / d
+    Lth = cs * dx                                                   # dL2/dtheta = rho2/2 sin(..)
+    Lth += sn * dy
+    Lth *= (-0.5 * r2) * inv_d
+    L = sn * dx
+    L -= cs * dy
+    L *= (-0.5 * r2) * inv_d                                        # L2
+    L += (0.5 * r1) * v * v * inv_d2                                # + L1 (5.29b)
+    # dL/d(x, y) of (5.29b) and (5.30b): -rho1 v^2 / d^4 delta - rho2/2 sin(..) i delta / d^2
+    g1 = inv_d2 * inv_d2
+    g1 *= (-r1) * v * v
+    k2 = Lth * inv_d2
+    Gx = g1 * dx
+    Gx += k2 * dy
+    Gy = g1 * dy
+    Gy -= k2 * dx
+    ends = []
     for nb in (ahead, behind):
-        zj, thj = neighbour_arc(nb, s, ell)
+        # (5.31b): the neighbour's arc (5.19) from its message, first over its age to now,
+        # then over the horizon: int_0^{age + s} = int_0^{age} + e^{i w age} int_0^s
+        vj, age = _col(nb.v), _col(nb.age)
+        wj = vj * np.tan(_col(nb.beta)) / ell                       # [rad/s]
+        a0 = wj * age
+        F0r, F0i, _, _ = _arc_terms(wj, age, np.cos(a0), np.sin(a0), second=False)
+        thj0 = _col(nb.theta)
+        cj, sj = np.cos(thj0), np.sin(thj0)
+        nx, ny = local(_col(nb.x) + vj * (cj * F0r - sj * F0i),     # neighbour now [m]
+                       _col(nb.y) + vj * (sj * F0r + cj * F0i))
+        thn = thj0 + a0                                             # its heading now [rad]
+        ax, ay = vj * np.cos(thn - th0), vj * np.sin(thn - th0)
+        Fjr, Fji, _, _ = _arc_terms(wj, s, *_cis_grid(wj, dt, K), second=False)
         m = _col(np.asarray(nb.valid, dtype=float))
-        dz = z - zj
-        ex = m * np.exp(-(dz * dz.conjugate()).real)
-        L3 = L3 + 0.5 * r3 * ex
-        G = G - r3 * ex * dz
-        nbs.append((zj[..., -1], thj[..., -1], np.asarray(nb.valid, dtype=float)))
-    run = dt * (L1 + L2 + L3)
-    gv = dt * (dLv_explicit + (G.conjugate() * z_v).real + Lth * th_v)
-    gb = dt * ((G.conjugate() * z_b).real + Lth * th_b)
-    J = run.sum(axis=-1)
-    grad_v = gv.sum(axis=-1)
-    grad_b = gb.sum(axis=-1)
+        qx = zx - nx                                                # z_i - z_j [m]
+        qx -= ax * Fjr
+        qx += ay * Fji
+        qy = zy - ny
+        qy -= ay * Fjr
+        qy -= ax * Fji
+        ex = qx * qx
+        ex += qy * qy
+        np.negative(ex, out=ex)
+        np.exp(ex, out=ex)
+        ex *= r3 * m                                                # rho3 exp(-|z_i - z_j|^2)
+        L += 0.5 * ex
+        Gx -= ex * qx
+        Gy -= ex * qy
+        ends.append((nx + ax * Fjr[..., -1:] - ay * Fji[..., -1:],
+                     ny + ay * Fjr[..., -1:] + ax * Fji[..., -1:],
+                     thn + wj * s[-1], np.asarray(nb.valid, dtype=float)))
+    J = dt * L.sum(axis=-1)
+    A = Gx * Fr
+    A += Gy * Fi
+    Bw = Gy * Hr                                                    # <G, i H>
+    Bw -= Gx * Hi
+    Bw *= v
+    Bw += Lth * s
+    v_, wv_, wb_ = v[..., 0], w_v[..., 0], w_b[..., 0]
+    M = dt * Bw.sum(axis=-1)
+    grad_v = dt * (r1 * v_ * inv_d2.sum(axis=-1) + A.sum(axis=-1)) + wv_ * M
+    grad_b = wb_ * M
 
     # terminal costs at t_f (last grid point)
-    thT, dT, deltaT = th[..., -1], d[..., -1], delta[..., -1]
-    cT = c[..., -1]
+    dxT, dyT, dT = dx[..., -1], dy[..., -1], d[..., -1]
     e = dT - r_end
     Psi = 0.5 * r4 * e * e                                          # Eq. (5.32b)
-    GT = r4 * e * deltaT / dT
+    GTx = r4 * e * dxT / dT
+    GTy = r4 * e * dyT / dT
     PthT = 0.0
-    (za, tha, ma), (zb, thb, mb) = nbs
+    (zax, zay, tha, ma), (zbx, zby, thb, mb) = ((px[..., 0], py[..., 0], th[..., 0], mm)
+                                                for px, py, th, mm in ends)
     if P.balance_cost == 'cos':
+        thT = (th0 + w * s[-1])[..., 0]
         Psi = Psi + 0.5 * r5 * (ma * np.cos(thT - tha) + mb * np.cos(thT - thb))   # Eq. (5.33b)
         PthT = -0.5 * r5 * (ma * np.sin(thT - tha) + mb * np.sin(thT - thb))
     else:
-        phi_i = np.angle(deltaT)
-        g_ahead = (np.angle(za - cT) - phi_i) % TWO_PI
-        g_behind = (phi_i - np.angle(zb - cT)) % TWO_PI
-        both = ma * mb
+        cTx, cTy = (c0x + cvx * s[-1])[..., 0], (c0y + cvy * s[-1])[..., 0]
+        phi_i = np.arctan2(dyT, dxT)
+        g_ahead = (np.arctan2(zay - cTy, zax - cTx) - phi_i) % TWO_PI
+        g_behind = (phi_i - np.arctan2(zby - cTy, zbx - cTx)) % TWO_PI
         diff = g_ahead - g_behind
-        Psi = Psi + both * 0.5 * r5 * diff * diff                   # gap-balancing variant
-        GT = GT - both * 2.0 * r5 * diff * 1j * deltaT / (dT * dT)
+        Psi = Psi + ma * mb * 0.5 * r5 * diff * diff                # gap-balancing variant
+        kT = ma * mb * 2.0 * r5 * diff / (dT * dT)                  # -d/d(x, y): i delta / d^2
+        GTx = GTx + kT * dyT
+        GTy = GTy - kT * dxT
     J = J + Psi
-    grad_v = grad_v + (GT.conjugate() * z_v[..., -1]).real + PthT * th_v[..., -1]
-    grad_b = grad_b + (GT.conjugate() * z_b[..., -1]).real + PthT * th_b[..., -1]
+    GFw = GTy * Hr[..., -1] - GTx * Hi[..., -1]
+    grad_v = grad_v + GTx * Fr[..., -1] + GTy * Fi[..., -1] + v_ * wv_ * GFw + PthT * s[-1] * wv_
+    grad_b = grad_b + v_ * wb_ * GFw + PthT * s[-1] * wb_
     return J, grad_v, grad_b
 
 
