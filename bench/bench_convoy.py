@@ -7,8 +7,10 @@ Convoy PMPC speed (issue 8, targets in README "Benchmarks"), all in one run.
 * Alg. 2 (:func:`merlin_convoy.centralized.plan`) for 10 agents, static
   target, the text's gamma_0, dt = 0.001 s, t_f = 2 s: <= 2 s to convergence;
 * a 64-agent decentralized convoy, offline, 60 s of sim time, agents batched
-  in numpy (:func:`merlin_convoy.offline.simulate`): <= 20 s wall, with the
-  unbatched cost (64 single-agent calls per step) estimated beside it;
+  in numpy (:func:`merlin_convoy.offline.simulate`): <= 20 s wall (CPU time
+  beside it, the machine being shared), then its first seconds again with
+  one call per agent (``batch=False``, as the nodes): time per step and
+  whether the two runs are equal bit for bit;
 * baselines on the same cost and horizon: a conventional NMPC over 20
   piecewise-constant (v, beta) intervals with scipy SLSQP and, when the
   ``casadi`` package is installed (bench-only, ``pip install casadi``), with
@@ -17,6 +19,7 @@ Convoy PMPC speed (issue 8, targets in README "Benchmarks"), all in one run.
   reaches over the same short scenario (4 agents, static target), side by side.
 
     .venv/bin/python bench/bench_convoy.py [--repeat N] [--closed-loop-seconds S] [--skip-64]
+        [--unbatched-seconds S] [--no-keep-heap]
 
 Exit code 0 when every target is met, 1 otherwise.
 """
@@ -260,6 +263,10 @@ def main(argv=None):
     ap.add_argument('--closed-loop-seconds', type=float, default=1.0,
                     help='sim time of the baseline comparison [s] (default 1.0)')
     ap.add_argument('--skip-64', action='store_true', help='skip the 64-agent 60 s convoy')
+    ap.add_argument('--unbatched-seconds', type=float, default=2.0,
+                    help='sim time of the one-call-per-agent 64-agent run [s] (default 2)')
+    ap.add_argument('--no-keep-heap', action='store_true',
+                    help='leave glibc trimming the heap (see offline.keep_heap)')
     args = ap.parse_args(argv)
     ok_all = True
     load = ', '.join(f'{x:.2f}' for x in os.getloadavg())
@@ -271,7 +278,6 @@ def main(argv=None):
     ok_all &= ok
     print(f'per-agent step (t_f = 2 s, dt = 0.01 s, 200 samples): median {med:.3f} ms, '
           f'p95 {p95:.3f} ms  target <= {STEP_TARGET_MS} ms {verdict(ok)}')
-    pmpc_ms = med
 
     print(f'{"N":>4} {"one agent median ms":>20} {"batched step ms":>16} {"per agent ms":>13}')
     for N in (4, 8, 16, 32, 64):
@@ -299,19 +305,36 @@ def main(argv=None):
           f'target <= {ALG2_TARGET_S} s {verdict(ok)}')
 
     if not args.skip_64:
+        if not args.no_keep_heap:
+            off.keep_heap()
         cfg = off.ConvoyConfig(N=64, duration=60.0, jitter=0.5, seed=0, schedule=Schedule(r0=10.0))
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         sim = off.simulate(cfg)
-        wall = time.perf_counter() - t0
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
         ok = wall <= CONVOY64_TARGET_S
         ok_all &= ok
         steps = sim.t.size
-        print(f'64 agents, 60 s sim (r = 10 m), batched: {wall:.1f} s wall '
-              f'({1e3 * wall / steps:.2f} ms per step)  target <= {CONVOY64_TARGET_S} s '
-              f'{verdict(ok)}; unbatched estimate 64 x {pmpc_ms:.3f} ms x {steps} steps = '
-              f'{64 * pmpc_ms * steps / 1e3:.1f} s; '
+        heap = 'glibc heap kept' if not args.no_keep_heap else 'glibc heap trimmed (default)'
+        print(f'64 agents, 60 s sim (r = 10 m), batched, {heap}: {wall:.1f} s wall, '
+              f'{cpu:.1f} s CPU ({1e3 * wall / steps:.2f} / {1e3 * cpu / steps:.2f} ms per step)  '
+              f'target <= {CONVOY64_TARGET_S} s {verdict(ok)}; '
               f'final spacing error {math.degrees(sim.spacing_error[-1]):.2f} deg, '
               f'min distance {sim.min_distance.min():.2f} m')
+        # the same run with one agent_step call per agent (as the nodes), over its first seconds
+        short = off.ConvoyConfig(N=64, duration=args.unbatched_seconds, jitter=0.5, seed=0,
+                                 schedule=Schedule(r0=10.0))
+        t0, c0 = time.perf_counter(), time.process_time()
+        one = off.simulate(short, batch=False)
+        wall1, cpu1 = time.perf_counter() - t0, time.process_time() - c0
+        n = one.t.size
+        same = all(np.array_equal(getattr(one, f), getattr(sim, f)[:n])
+                   for f in ('x', 'y', 'theta', 'v', 'beta', 'J'))
+        print(f'  one call per agent (batch=False), first {args.unbatched_seconds:g} s: '
+              f'{1e3 * wall1 / n:.2f} ms wall, {1e3 * cpu1 / n:.2f} ms CPU per step '
+              f'({wall1 / n / (wall / steps):.1f}x the batched step; 60 s would take about '
+              f'{wall1 / n * steps:.0f} s); its {n} steps equal the batched run bit for bit: '
+              f'{"yes" if same else "NO"}')
+        ok_all &= same
 
     secs = args.closed_loop_seconds
     print(f'baselines, 4 agents, static target, {secs:g} s closed loop, same cost and horizon '

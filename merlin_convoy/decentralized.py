@@ -41,7 +41,7 @@ import functools
 import math
 from typing import NamedTuple
 
-from merlin_convoy.model import phi1, phi12
+from merlin_convoy.model import phi1
 import numpy as np
 
 TWO_PI = 2.0 * math.pi
@@ -204,45 +204,15 @@ def neighbour_arc(nb, s, ell):
 
 @functools.lru_cache(maxsize=32)
 def _grid(dt, K):
+    """Horizon sample times ``s_k = k dt``, ``k = 1..K`` [s] (read-only, cached)."""
+    s = dt * np.arange(1, K + 1)
+    s.setflags(write=False)
+    return s
+
+
+def _arc_terms(w, s, c, sn, second=True, s_low=None):
     """
-    Horizon ``s_k = k dt`` (``k = 1..K``) and its block split for :func:`_cis_grid`.
-
-    ``k - 1 = q R + r`` with ``R`` a divisor of ``K`` near ``sqrt(K)`` (20 for
-    ``K = 200``; ``K`` itself when it is prime), so ``w s_k = w dt (r + 1) +
-    w dt R q``.  Returns read-only ``(s, dt (r + 1), dt R q)``.
-    """
-    root = math.isqrt(K)
-    R = next((r for r in range(max(root, 1), K + 1) if K % r == 0), K)
-    out = (dt * np.arange(1, K + 1), dt * np.arange(1, R + 1), dt * R * np.arange(K // R))
-    for a in out:
-        a.setflags(write=False)
-    return out
-
-
-def _cis_grid(w, dt, K):
-    """
-    ``cos(w s_k)`` and ``sin(w s_k)`` on the horizon grid, shape ``w.shape[:-1] + (K,)``.
-
-    numpy's float64 ``cos``/``sin`` are scalar loops (about 7 ns per value
-    here); the angle-addition formulas over the blocks of :func:`_grid`
-    evaluate ``R + K / R`` of them per agent instead of ``K`` (30 instead of
-    200), within a few units in the last place of the direct values.
-    """
-    _, s_r, s_q = _grid(dt, K)
-    a_r, a_q = w * s_r, w * s_q                                     # [rad]
-    cr, sr = np.cos(a_r)[..., None, :], np.sin(a_r)[..., None, :]
-    cq, sq = np.cos(a_q)[..., :, None], np.sin(a_q)[..., :, None]
-    c = cq * cr
-    c -= sq * sr
-    sn = sq * cr
-    sn += cq * sr
-    shape = a_r.shape[:-1] + (K,)
-    return c.reshape(shape), sn.reshape(shape)
-
-
-def _arc_terms(w, s, c, sn, second=True):
-    """
-    The arc integrals at ``a = w s`` in real arithmetic, from ``c = cos a`` and ``sn = sin a``.
+    Evaluate the arc integrals at ``a = w s`` in real arithmetic, given ``cos a`` and ``sin a``.
 
     Returns ``F = s phi1(i a) = int_0^s e^{i w u} du`` and, if ``second``,
     ``H = s^2 phi2(i a) = int_0^s u e^{i w u} du``, as
@@ -251,10 +221,12 @@ def _arc_terms(w, s, c, sn, second=True):
     ``H = ((cos a + a sin a - 1) + i (sin a - a cos a)) / w^2``; where
     ``|a| < 0.01`` the Taylor series of :func:`merlin_convoy.model.phi12`
     (error below 1e-15) replace the cancelling quotients.  ``w`` is
-    ``(..., 1)``; ``s`` is either the horizon grid ``(K,)`` (then ``|a|``
-    grows along it and only the first columns can be small) or of ``w``'s
-    shape.  Every operation is elementwise, so a batch of agents gives each
-    agent's numbers bit for bit (``test/test_convoy_offline.py``).
+    ``(..., 1)`` and ``s`` broadcasts against it.  When ``s`` grows along
+    the last axis, ``s_low`` (a lower bound of every row of ``s``, or
+    ``s`` itself when it is the grid ``(K,)``) bounds the columns that can
+    hold a small ``a``, and the series is evaluated there only.  Every
+    operation is elementwise, so a batch of agents gives each agent's
+    numbers bit for bit (``test/test_convoy_offline.py``).
     """
     a = w * s
     iw = 1.0 / np.where(w == 0.0, 1.0, w)                           # [s/rad], w = 0 is all series
@@ -271,9 +243,12 @@ def _arc_terms(w, s, c, sn, second=True):
         Hi = a * c
         np.subtract(sn, Hi, out=Hi)
         Hi *= iw2
-    if np.ndim(s) == 1 and a.shape[-1] == len(s):
-        # |w_i| s_k >= min|w| s_k in floating point too: no column past n holds a small a
-        n = int(np.count_nonzero(np.abs(np.abs(w).min() * s) < 1e-2))
+    if s_low is None and np.ndim(s) == 1 and a.shape[-1] == len(s):
+        s_low = s
+    if s_low is not None:
+        # rounding is monotone, so |w_i| s_ik >= min|w| s_low_k: no column past n is small
+        # (fmin skips a NaN agent, whose own numbers are NaN anyway, for the others' sake)
+        n = int(np.count_nonzero(np.fmin.reduce(np.abs(w), axis=None) * s_low < 1e-2))
     else:
         n = a.shape[-1]
     if n:
@@ -326,7 +301,7 @@ def cost_and_gradient(own, gamma, ahead, behind, target, params):
     P = params
     r1, r2, r3, r4, r5 = P.weights
     ell, dt, K = P.wheelbase, P.dt, P.K
-    s = _grid(dt, K)[0]                                             # [s], (K,)
+    s = _grid(dt, K)                                                # [s], (K,)
     v, beta = _col(gamma[0]), _col(gamma[1])
     x0, y0, th0 = _col(own.x), _col(own.y), _col(own.theta)
     tb = np.tan(beta)
@@ -339,7 +314,8 @@ def cost_and_gradient(own, gamma, ahead, behind, target, params):
         px, py = px - x0, py - y0
         return cr * px + sr * py, cr * py - sr * px
 
-    cs, sn = _cis_grid(w, dt, K)                                    # e^{i theta(s)} in the frame
+    a = w * s
+    cs, sn = np.cos(a), np.sin(a)
     Fr, Fi, Hr, Hi = _arc_terms(w, s, cs, sn)
     zx, zy = v * Fr, v * Fi                                         # Eq. (5.19) own arc [m]
 
@@ -378,19 +354,16 @@ def cost_and_gradient(own, gamma, ahead, behind, target, params):
     Gy -= k2 * dx
     ends = []
     for nb in (ahead, behind):
-        # (5.31b): the neighbour's arc (5.19) from its message, first over its age to now,
-        # then over the horizon: int_0^{age + s} = int_0^{age} + e^{i w age} int_0^s
+        # (5.31b) with the neighbour's arc (5.19) from its message, aged by age [s]
         vj, age = _col(nb.v), _col(nb.age)
         wj = vj * np.tan(_col(nb.beta)) / ell                       # [rad/s]
-        a0 = wj * age
-        F0r, F0i, _, _ = _arc_terms(wj, age, np.cos(a0), np.sin(a0), second=False)
-        thj0 = _col(nb.theta)
-        cj, sj = np.cos(thj0), np.sin(thj0)
-        nx, ny = local(_col(nb.x) + vj * (cj * F0r - sj * F0i),     # neighbour now [m]
-                       _col(nb.y) + vj * (sj * F0r + cj * F0i))
-        thn = thj0 + a0                                             # its heading now [rad]
+        t = s + age
+        aj = wj * t
+        Fjr, Fji, _, _ = _arc_terms(wj, t, np.cos(aj), np.sin(aj), second=False,
+                                    s_low=s + np.fmin.reduce(age, axis=None))
+        thn = _col(nb.theta)
+        nx, ny = local(_col(nb.x), _col(nb.y))
         ax, ay = vj * np.cos(thn - th0), vj * np.sin(thn - th0)
-        Fjr, Fji, _, _ = _arc_terms(wj, s, *_cis_grid(wj, dt, K), second=False)
         m = _col(np.asarray(nb.valid, dtype=float))
         qx = zx - nx                                                # z_i - z_j [m]
         qx -= ax * Fjr
@@ -408,7 +381,7 @@ def cost_and_gradient(own, gamma, ahead, behind, target, params):
         Gy -= ex * qy
         ends.append((nx + ax * Fjr[..., -1:] - ay * Fji[..., -1:],
                      ny + ay * Fjr[..., -1:] + ax * Fji[..., -1:],
-                     thn + wj * s[-1], np.asarray(nb.valid, dtype=float)))
+                     thn + wj * t[..., -1:], np.asarray(nb.valid, dtype=float)))
     J = dt * L.sum(axis=-1)
     A = Gx * Fr
     A += Gy * Fi

@@ -183,12 +183,37 @@ class Result:
 def min_distances(x, y, chunk=256):
     """Smallest inter-vehicle distance [m] per row of ``(T, N)`` position arrays (all pairs)."""
     out = np.empty(x.shape[0])
-    iu = np.triu_indices(x.shape[1], 1)
+    i, j = np.triu_indices(x.shape[1], 1)
     for a in range(0, x.shape[0], chunk):
-        dx = x[a:a + chunk, :, None] - x[a:a + chunk, None, :]
-        dy = y[a:a + chunk, :, None] - y[a:a + chunk, None, :]
-        out[a:a + chunk] = np.hypot(dx, dy)[:, iu[0], iu[1]].min(axis=1)
-    return out
+        dx = x[a:a + chunk, i] - x[a:a + chunk, j]
+        dy = y[a:a + chunk, i] - y[a:a + chunk, j]
+        dx *= dx
+        dy *= dy
+        dx += dy
+        out[a:a + chunk] = dx.min(axis=1)
+    return np.sqrt(out, out=out)
+
+
+def keep_heap(limit=64 << 20):
+    """
+    Ask glibc's ``malloc`` not to return freed heap memory below ``limit`` bytes to the system.
+
+    The batched step allocates a few MB of ``(N, K)`` temporaries per call
+    and frees them again; by default glibc trims the heap top beyond
+    128 kB on every free, so each step page-faults them back in (about
+    1000 faults and a quarter of the CPU time per step at N = 64,
+    ``bench/bench_convoy.py --no-keep-heap``).  Process-wide: the
+    benchmark and the command line call it, :func:`simulate` does not.
+    Returns ``True`` if it was applied (glibc only).
+    """
+    try:
+        import ctypes
+        libc = ctypes.CDLL(None)
+        mallopt = libc.mallopt
+    except (OSError, AttributeError):
+        return False
+    M_TRIM_THRESHOLD = -1                                            # glibc <malloc.h>
+    return bool(mallopt(M_TRIM_THRESHOLD, int(limit)))
 
 
 def _step_one_by_one(x, y, th, v, b, msg, age, valid, ahead, behind, target, params):
@@ -509,6 +534,7 @@ def main(args=None):
                     help='target speed in the decentralized case [m/s] (default 0.05)')
     ap.add_argument('--plot', metavar='PNG', help='write a Fig. 5.8-5.12 style plot')
     ns = ap.parse_args(args)
+    keep_heap()
     try:
         if ns.agents is not None and ns.agents < 3:
             raise ValueError(f'--agents must be >= 3, got {ns.agents}')

@@ -47,7 +47,7 @@ def test_batched_step_equals_one_call_per_agent():
                             Neighbour(*(a[i] for a in ahead)), Neighbour(*(a[i] for a in behind)),
                             tg, P)
         for a, b in zip(batch, one):
-            assert a[i] == pytest.approx(float(b), rel=1e-12, abs=1e-14)
+            assert a[i] == float(b)                                # bit for bit, see below
 
 
 def test_metropolis_consensus_is_the_neighbourhood_mean_minus_the_gradient():
@@ -123,3 +123,100 @@ def test_non_finite_input_keeps_the_old_set_points(bad):
         tg = TARGET._replace(r=float('nan'))
     res = Dz.agent_step(own, (0.4, 0.1), ahead, BEHIND, tg, P)
     assert (float(res.v), float(res.beta)) == (0.4, 0.1)
+
+
+def test_an_agent_in_a_batch_is_not_changed_by_the_others():
+    """
+    Straight, turning, NaN and stale agents side by side: each equals its own call bit for bit.
+
+    Only real ``+ - * /`` (exactly rounded in numpy's SIMD and scalar loops
+    alike) and elementwise functions mix the agents' numbers; numpy's
+    complex multiply would not do (fused multiply-adds in the SIMD loop, not
+    for numpy scalars), which is why ``cost_and_gradient`` has no complex
+    arrays.  The short horizon (K = 153) puts rows off the SIMD lanes.
+    """
+    P = AgentParams(t_f=1.53, consensus='scaled')
+    N = 6
+    rng = np.random.default_rng(5)
+    own = Pose(*rng.normal(size=(3, N)))
+    gamma = (np.array([0.4, 0.4, 1.1, 0.3, 0.5, 0.2]), np.array([0.0, 0.2, -0.1, 0.0, 1e-9, 0.05]))
+    ahead = Neighbour(*rng.normal(size=(3, N)), rng.uniform(0.2, 0.6, N),
+                      np.array([0.0, 0.1, 0.0, -0.2, 0.0, 0.0]),
+                      np.array([0.01, 0.01, np.nan, 0.2, 0.0, 0.3]),
+                      np.array([True, True, True, False, True, True]))
+    behind = Neighbour(*rng.normal(size=(3, N)), rng.uniform(0.2, 0.6, N), np.zeros(N),
+                       np.full(N, 0.01), np.ones(N, bool))
+    tg = Target(0.3, -0.2, 0.05, 0.02, 2.5, 0.01)
+    for balance in Dz.BALANCE_COSTS:
+        P = AgentParams(t_f=1.53, consensus='scaled', balance_cost=balance)
+        batch = Dz.cost_and_gradient(own, gamma, ahead, behind, tg, P)
+        assert np.isnan(batch[0][2]) and np.isfinite(np.delete(batch[0], 2)).all()
+        for i in range(N):
+            one = Dz.cost_and_gradient(
+                Pose(*(float(a[i]) for a in own)), (float(gamma[0][i]), float(gamma[1][i])),
+                Neighbour(*(a[i] for a in ahead)), Neighbour(*(a[i] for a in behind)), tg, P)
+            for a, b in zip(batch, one):
+                assert np.array_equal(a[i], b, equal_nan=True), (balance, i)
+
+
+def _complex_reference(own, gamma, ahead, behind, target, P):
+    """J and gradient in complex arithmetic in the world frame (the form before the real one)."""
+    from merlin_convoy.model import phi12
+    r1, r2, r3, r4, r5 = P.weights
+    ell, dt, s = P.wheelbase, P.dt, P.horizon
+    v, beta = gamma
+    tb = math.tan(beta)
+    w, w_v, w_b = v * tb / ell, tb / ell, v * (1 + tb * tb) / ell
+    rot = np.exp(1j * own.theta)
+    p1, p2 = phi12(w * s)
+    E, E_w = s * rot * p1, 1j * s * s * rot * p2
+    z = own.x + 1j * own.y + v * E
+    z_v, z_b = E + v * E_w * w_v, v * E_w * w_b
+    th = own.theta + w * s
+    c = target.cx + 1j * target.cy + (target.vx + 1j * target.vy) * s
+    delta = z - c
+    d2 = abs(delta) ** 2
+    q = np.exp(1j * th) * delta.conjugate() / np.sqrt(d2)
+    L = 0.5 * r1 * v * v / d2 - 0.5 * r2 * q.imag
+    G = -r1 * v * v / d2 ** 2 * delta + 0.5 * r2 * q.real * 1j * delta / d2
+    Lth = -0.5 * r2 * q.real
+    ends = []
+    for nb in (ahead, behind):
+        t = s + nb.age
+        wj = nb.v * math.tan(nb.beta) / ell
+        zj = nb.x + 1j * nb.y + nb.v * np.exp(1j * nb.theta) * t * phi12(wj * t, False)[0]
+        ex = float(nb.valid) * np.exp(-abs(z - zj) ** 2)
+        L = L + 0.5 * r3 * ex
+        G = G - r3 * ex * (z - zj)
+        ends.append((zj[-1], nb.theta + wj * t[-1], float(nb.valid)))
+    J = dt * L.sum()
+    gv = dt * (r1 * v / d2 + (G.conjugate() * z_v).real + Lth * s * w_v).sum()
+    gb = dt * ((G.conjugate() * z_b).real + Lth * s * w_b).sum()
+    e = abs(delta[-1]) - max(P.r_min, target.r + target.r_rate * P.t_f)
+    J += 0.5 * r4 * e * e
+    GT = r4 * e * delta[-1] / abs(delta[-1])
+    PthT = 0.0
+    (za, tha, ma), (zb, thb, mb) = ends
+    if P.balance_cost == 'cos':
+        J += 0.5 * r5 * (ma * math.cos(th[-1] - tha) + mb * math.cos(th[-1] - thb))
+        PthT = -0.5 * r5 * (ma * math.sin(th[-1] - tha) + mb * math.sin(th[-1] - thb))
+    else:
+        phi = np.angle(delta[-1])
+        diff = (np.angle(za - c[-1]) - phi) % (2 * math.pi) - (phi - np.angle(zb - c[-1])) % (
+            2 * math.pi)
+        J += ma * mb * 0.5 * r5 * diff * diff
+        GT -= ma * mb * 2 * r5 * diff * 1j * delta[-1] / abs(delta[-1]) ** 2
+    gv += (GT.conjugate() * z_v[-1]).real + PthT * s[-1] * w_v
+    gb += (GT.conjugate() * z_b[-1]).real + PthT * s[-1] * w_b
+    return J, gv, gb
+
+
+@pytest.mark.parametrize('balance', Dz.BALANCE_COSTS)
+@pytest.mark.parametrize('gamma', [(0.4, 0.07), (0.4, 0.0), (1.2, -0.25)])
+def test_real_arithmetic_in_the_agent_frame_equals_the_complex_world_frame_form(balance, gamma):
+    P = AgentParams(balance_cost=balance)
+    behind = BEHIND._replace(age=0.2)
+    got = Dz.cost_and_gradient(OWN, gamma, AHEAD, behind, TARGET, P)
+    ref = _complex_reference(OWN, gamma, AHEAD, behind, TARGET, P)
+    for a, b in zip(got, ref):
+        assert float(a) == pytest.approx(b, rel=1e-12, abs=1e-13)

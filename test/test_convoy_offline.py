@@ -136,6 +136,28 @@ def test_silent_agent_is_dropped_by_its_neighbours():
     assert s.min_distance.min() > 0.5
 
 
+@pytest.mark.parametrize('kw', [
+    {'N': 5, 'duration': 1.5, 'jitter': 0.5, 'schedule': off.phases_552(),
+     'params': AgentParams(t_f=1.53, consensus='scaled')},
+    {'N': 7, 'duration': 1.5, 'comm_every': 3, 'stale_after': 0.02, 'silent': ((2, 0.5),),
+     'params': AgentParams(balance_cost='cos', target_prediction='hold')},
+    {'N': 64, 'duration': 0.3, 'jitter': 0.5, 'schedule': off.Schedule(r0=10.0)}])
+def test_batched_run_equals_one_call_per_agent_bit_for_bit(kw):
+    """``simulate(batch=False)``: one ``agent_step`` per agent and step, as one node per robot."""
+    cfg = off.ConvoyConfig(seed=1, **kw)
+    a, b = off.simulate(cfg), off.simulate(cfg, batch=False)
+    for f in ('x', 'y', 'theta', 'v', 'beta', 'J', 'min_distance'):
+        assert np.array_equal(getattr(a, f), getattr(b, f)), f
+
+
+def test_min_distances_is_the_smallest_pairwise_distance():
+    rng = np.random.default_rng(4)
+    x, y = rng.normal(size=(2, 300, 9))
+    ref = [min(math.hypot(x[k, i] - x[k, j], y[k, i] - y[k, j])
+               for i in range(9) for j in range(i)) for k in range(300)]
+    assert off.min_distances(x, y, chunk=64) == pytest.approx(ref, rel=1e-15)
+
+
 def test_summary_fields_and_windows():
     s = run(3, duration=12.0)
     out = off.summarize(s, [[5.0, 12.0]])
