@@ -331,8 +331,9 @@ def main(argv=None):
                    for f in ('x', 'y', 'theta', 'v', 'beta', 'J'))
         print(f'  one call per agent (batch=False), first {args.unbatched_seconds:g} s: '
               f'{1e3 * wall1 / n:.2f} ms wall, {1e3 * cpu1 / n:.2f} ms CPU per step '
-              f'({wall1 / n / (wall / steps):.1f}x the batched step; 60 s would take about '
-              f'{wall1 / n * steps:.0f} s); its {n} steps equal the batched run bit for bit: '
+              f'({cpu1 / n / (cpu / steps):.1f}x the batched step in CPU time; 60 s would take '
+              f'about {cpu1 / n * steps:.0f} s of CPU); its {n} steps equal the batched run bit '
+              f'for bit: '
               f'{"yes" if same else "NO"}')
         ok_all &= same
 

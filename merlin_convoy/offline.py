@@ -13,7 +13,8 @@ Offline convoy simulator (no ROS, deterministic) and its command line.
   ``comm_every dt`` otherwise), so step ``k`` only uses data of step
   ``k - 1`` or older (issue 5's rule).  At step 0 the neighbours' initial
   poses and ``gamma0`` are known.  The agents are batched in one numpy
-  call, which gives the same numbers as one call per agent; or
+  call, which gives the same numbers bit for bit as one call per agent
+  (``simulate(config, batch=False)``, the calls one node per robot makes); or
 * the centralized law (5.16)-(5.18) with a fixed ``gamma`` (Alg. 2's output),
 
 and integrates every car exactly over the step with its inputs held (the
