@@ -26,6 +26,7 @@ Exit code 0 when every target is met, 1 otherwise.
 import argparse
 import math
 import os
+import resource
 import statistics
 import sys
 import time
@@ -309,14 +310,17 @@ def main(argv=None):
             off.keep_heap()
         cfg = off.ConvoyConfig(N=64, duration=60.0, jitter=0.5, seed=0, schedule=Schedule(r0=10.0))
         t0, c0 = time.perf_counter(), time.process_time()
+        f0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
         sim = off.simulate(cfg)
         wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+        faults = resource.getrusage(resource.RUSAGE_SELF).ru_minflt - f0
         ok = wall <= CONVOY64_TARGET_S
         ok_all &= ok
         steps = sim.t.size
         heap = 'glibc heap kept' if not args.no_keep_heap else 'glibc heap trimmed (default)'
         print(f'64 agents, 60 s sim (r = 10 m), batched, {heap}: {wall:.1f} s wall, '
-              f'{cpu:.1f} s CPU ({1e3 * wall / steps:.2f} / {1e3 * cpu / steps:.2f} ms per step)  '
+              f'{cpu:.1f} s CPU ({1e3 * wall / steps:.2f} / {1e3 * cpu / steps:.2f} ms per step, '
+              f'{faults / steps:.0f} page faults per step)  '
               f'target <= {CONVOY64_TARGET_S} s {verdict(ok)}; '
               f'final spacing error {math.degrees(sim.spacing_error[-1]):.2f} deg, '
               f'min distance {sim.min_distance.min():.2f} m')
