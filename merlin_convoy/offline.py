@@ -13,7 +13,8 @@ Offline convoy simulator (no ROS, deterministic) and its command line.
   ``comm_every dt`` otherwise), so step ``k`` only uses data of step
   ``k - 1`` or older (issue 5's rule).  At step 0 the neighbours' initial
   poses and ``gamma0`` are known.  The agents are batched in one numpy
-  call, which gives the same numbers as one call per agent; or
+  call, which gives the same numbers bit for bit as one call per agent
+  (``simulate(config, batch=False)``, the calls one node per robot makes); or
 * the centralized law (5.16)-(5.18) with a fixed ``gamma`` (Alg. 2's output),
 
 and integrates every car exactly over the step with its inputs held (the
@@ -183,16 +184,62 @@ class Result:
 def min_distances(x, y, chunk=256):
     """Smallest inter-vehicle distance [m] per row of ``(T, N)`` position arrays (all pairs)."""
     out = np.empty(x.shape[0])
-    iu = np.triu_indices(x.shape[1], 1)
+    i, j = np.triu_indices(x.shape[1], 1)
     for a in range(0, x.shape[0], chunk):
-        dx = x[a:a + chunk, :, None] - x[a:a + chunk, None, :]
-        dy = y[a:a + chunk, :, None] - y[a:a + chunk, None, :]
-        out[a:a + chunk] = np.hypot(dx, dy)[:, iu[0], iu[1]].min(axis=1)
-    return out
+        dx = x[a:a + chunk, i] - x[a:a + chunk, j]
+        dy = y[a:a + chunk, i] - y[a:a + chunk, j]
+        dx *= dx
+        dy *= dy
+        dx += dy
+        out[a:a + chunk] = dx.min(axis=1)
+    return np.sqrt(out, out=out)
 
 
-def simulate(config):
-    """Run one offline convoy; returns a :class:`Result`."""
+def keep_heap(limit=64 << 20):
+    """
+    Ask glibc's ``malloc`` not to return freed heap memory below ``limit`` bytes to the system.
+
+    The batched step allocates a few MB of ``(N, K)`` temporaries per call
+    and frees them again; by default glibc trims the heap top beyond
+    128 kB on every free, so each step page-faults them back in (about
+    1000 faults and a quarter of the CPU time per step at N = 64,
+    ``bench/bench_convoy.py --no-keep-heap``).  Process-wide: the
+    benchmark and the command line call it, :func:`simulate` does not.
+    Returns ``True`` if it was applied (glibc only).
+    """
+    try:
+        import ctypes
+        libc = ctypes.CDLL(None)
+        mallopt = libc.mallopt
+    except (OSError, AttributeError):
+        return False
+    M_TRIM_THRESHOLD = -1                                            # glibc <malloc.h>
+    return bool(mallopt(M_TRIM_THRESHOLD, int(limit)))
+
+
+def _step_one_by_one(x, y, th, v, b, msg, age, valid, ahead, behind, target, params):
+    """Alg. 3 step as N separate :func:`agent_step` calls on Python floats (one per node)."""
+    N = x.size
+    out = np.empty((3, N))
+    for i in range(N):
+        a, h = int(ahead[i]), int(behind[i])
+        res = agent_step(Pose(float(x[i]), float(y[i]), float(th[i])), (float(v[i]), float(b[i])),
+                         Neighbour(*(float(m[a]) for m in msg[:5]), float(age[a]), bool(valid[a])),
+                         Neighbour(*(float(m[h]) for m in msg[:5]), float(age[h]), bool(valid[h])),
+                         target, params)
+        out[:, i] = res.v, res.beta, res.J
+    return out[0], out[1], out[2]
+
+
+def simulate(config, batch=True):
+    """
+    Run one offline convoy; returns a :class:`Result`.
+
+    ``batch=True`` makes one :func:`agent_step` call per step for all agents
+    (numpy over the agent axis); ``batch=False`` makes one call per agent
+    with scalar inputs, as one node per robot does.  Both give bit-identical
+    results (``test/test_convoy_offline.py``).
+    """
     cfg = config
     N, dt, sch = cfg.N, cfg.dt, cfg.schedule
     steps = int(round(cfg.duration / dt))
@@ -226,11 +273,17 @@ def simulate(config):
         if cfg.strategy == 'decentralized':
             age = t - msg[5]
             valid = age <= cfg.stale_after + 1e-9
-            res = agent_step(Pose(x, y, th), (v, b),
-                             Neighbour(*(m[ahead] for m in msg[:5]), age[ahead], valid[ahead]),
-                             Neighbour(*(m[behind] for m in msg[:5]), age[behind], valid[behind]),
-                             Target(c[0], c[1], fc[0], fc[1], r, fr), P)
-            v, b, J = res.v, res.beta, res.J
+            tg = Target(c[0], c[1], fc[0], fc[1], r, fr)
+            if batch:
+                res = agent_step(Pose(x, y, th), (v, b),
+                                 Neighbour(*(m[ahead] for m in msg[:5]), age[ahead], valid[ahead]),
+                                 Neighbour(*(m[behind] for m in msg[:5]), age[behind],
+                                           valid[behind]), tg, P)
+                v, b, J = res.v, res.beta, res.J
+            else:
+                # one call per agent, as the nodes make them (agent 0 first; each call uses
+                # only step k - 1 messages, so the order does not change the numbers)
+                v, b, J = _step_one_by_one(x, y, th, v, b, msg, age, valid, ahead, behind, tg, P)
             if cfg.silent:
                 v = np.where(t < silent_from, v, 0.0)         # a silent agent has stopped
         else:
@@ -482,6 +535,7 @@ def main(args=None):
                     help='target speed in the decentralized case [m/s] (default 0.05)')
     ap.add_argument('--plot', metavar='PNG', help='write a Fig. 5.8-5.12 style plot')
     ns = ap.parse_args(args)
+    keep_heap()
     try:
         if ns.agents is not None and ns.agents < 3:
             raise ValueError(f'--agents must be >= 3, got {ns.agents}')
