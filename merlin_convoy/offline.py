@@ -26,7 +26,9 @@ Command line (prints one JSON object with ``--json``)::
 
 with ``CASE`` one of ``deploy``, ``join``, ``centralized_static``,
 ``centralized_shrink``, ``centralized_moving``, ``static``, ``decentralized``,
-``experiment`` (see :data:`CASES` and docs/convoy.md).
+``experiment`` (see :data:`CASES` and docs/convoy.md), and
+``--headings tangential|readiness|uniform`` for the initial headings
+(:data:`HEADINGS`, docs/readiness.md).
 """
 import argparse
 from dataclasses import dataclass, field
@@ -38,12 +40,15 @@ from typing import Optional, Tuple
 
 from merlin_convoy import centralized as cen
 from merlin_convoy import kuramoto as kur
+from merlin_convoy import readiness as rd
 from merlin_convoy.decentralized import agent_step, AgentParams, Neighbour, Pose, Target
 from merlin_convoy.model import arc, on_circle, Phase, Schedule
 import numpy as np
 
 TWO_PI = 2.0 * math.pi
 STRATEGIES = ('decentralized', 'centralized')
+#: Initial headings: tangential (CCW, the default), Ch. 4's readiness optimum, all 0.
+HEADINGS = ('tangential', 'readiness', 'uniform')
 
 
 @dataclass(frozen=True)
@@ -91,6 +96,18 @@ class ConvoyConfig:
     silent : tuple of (int, float)
         ``(agent, t)`` pairs: from ``t`` [s] the agent stops sending (its
         neighbours see its data age).
+    headings : str
+        Initial headings, one of :data:`HEADINGS`: ``'tangential'`` (CCW,
+        ``theta_i = phi_i + pi/2``), ``'readiness'`` (tangential plus the
+        deviations ``heading_deviation``), ``'uniform'`` (``theta_i = 0``,
+        the comparison of Fig. 4.4).
+    heading_deviation : float, tuple of N floats or None
+        With ``headings = 'readiness'`` only: deviation of each heading from
+        tangential [rad], **positive inward** (as ``merlin readiness``
+        prints it, in degrees there); one value applies to every car.
+        ``None`` computes the readiness optimum with
+        :func:`readiness_deviation` for this ``N``, the initial radius and
+        the wheelbase (docs/readiness.md).
 
     """
 
@@ -111,6 +128,8 @@ class ConvoyConfig:
     comm_every: int = 1
     stale_after: float = 0.5
     silent: Tuple[Tuple[int, float], ...] = ()
+    headings: str = 'tangential'
+    heading_deviation: Optional[Tuple[float, ...]] = None
 
     def __post_init__(self):
         if isinstance(self.N, bool) or not isinstance(self.N, int) or self.N < 3:
@@ -133,6 +152,76 @@ class ConvoyConfig:
         if not 0 < self.min_gap < TWO_PI / self.N:
             raise ValueError(f'min_gap must be in (0, 2 pi / N = {TWO_PI / self.N:.4f}) rad, '
                              f'got {self.min_gap}')
+        if not isinstance(self.headings, str) or self.headings not in HEADINGS:
+            raise ValueError(f'headings must be one of {"|".join(HEADINGS)}, '
+                             f'got {self.headings!r}')
+        if self.heading_deviation is not None:
+            object.__setattr__(self, 'heading_deviation',
+                               _check_deviation(self.heading_deviation, self.N, self.headings))
+
+
+def _check_deviation(dev, N, headings):
+    """``heading_deviation`` as a tuple of N finite floats in ``(-pi/2, pi/2)`` [rad], or raise."""
+    if headings != 'readiness':
+        raise ValueError(f'heading_deviation is only used with headings = readiness, '
+                         f'got headings = {headings!r}')
+    vals = [dev] * N if isinstance(dev, (int, float, np.integer, np.floating)) else dev
+    try:
+        vals = tuple(float(v) for v in vals)
+    except (TypeError, ValueError):
+        raise ValueError(f'heading_deviation must be a number or N = {N} numbers [rad], '
+                         f'got {dev!r}') from None
+    if len(vals) != N:
+        raise ValueError(f'heading_deviation must hold N = {N} values [rad], got {len(vals)}')
+    for i, v in enumerate(vals):
+        if not (math.isfinite(v) and abs(v) < math.pi / 2):
+            raise ValueError(f'heading_deviation[{i}] must be finite with |dev| < pi/2 rad, '
+                             f'got {v}')
+    return vals
+
+
+#: Parameters of the readiness problem behind ``headings = 'readiness'`` besides N, R and l:
+#: the defaults of ``merlin readiness`` (eps = 0.1 m, phi = 0, jump 0.1 m, T = 12 s, 16 directions).
+READINESS_FIXED = {k: rd.DEFAULTS[k] for k in ('eps', 'phi', 'perturbation', 'horizon',
+                                                 'n_directions', 'dt')}
+_READINESS_CACHE = {}
+
+
+def readiness_deviation(N, radius, wheelbase):
+    """
+    Readiness-optimal deviations from tangential [rad], positive inward, for N cars on a ring.
+
+    The problem of Ch. 4 (4.27) with ``N_f = N`` followers at radius
+    ``radius`` [m] around the leader (the target), car wheelbase
+    ``wheelbase`` [m] and the rest of :data:`READINESS_FIXED`; the Armijo
+    descent (4.33) from tangential, as ``merlin readiness`` runs it.  The
+    optimum is for the gradient controller (4.19)-(4.20), not for the
+    convoy's PMPC.  Cached per ``(N, radius, wheelbase)``.
+    """
+    key = (int(N), float(radius), float(wheelbase))
+    if key not in _READINESS_CACHE:
+        prob = rd.Readiness(n_followers=key[0], radius=key[1], wheelbase=key[2],
+                            **READINESS_FIXED)
+        res = rd.armijo_descent(prob, rd.tangential_headings(prob))
+        _READINESS_CACHE[key] = tuple(float(d) for d in
+                                      rd.deviation_from_tangential(prob, res.theta))
+    return _READINESS_CACHE[key]
+
+
+def start_headings(config, angles, r0):
+    """Initial headings [rad] of ``config.headings`` at the polar ``angles`` [rad] (CCW ring)."""
+    angles = np.asarray(angles, dtype=float)
+    if config.headings == 'uniform':
+        return np.zeros_like(angles)                                  # Fig. 4.4: theta0 = 0
+    tangential = angles + 0.5 * math.pi
+    if config.headings == 'tangential':
+        return tangential
+    dev = config.heading_deviation
+    if dev is None:
+        ell = (config.params.wheelbase if config.strategy == 'decentralized'
+               else config.central_wheelbase)
+        dev = readiness_deviation(config.N, r0, ell)
+    return tangential + np.asarray(dev)                               # positive inward (CCW)
 
 
 def initial_angles(N, seed, min_gap, jitter=None):
@@ -201,6 +290,8 @@ def simulate(config):
     r0 = sch.r0 if cfg.radius0 is None else cfg.radius0
     c0 = sch.c(0.0)
     x, y, th = on_circle(angles, r0, c0)
+    if cfg.headings != 'tangential':
+        th = start_headings(cfg, angles, r0)
     T = steps + 1
     X, Y, TH, V, B, JJ = (np.empty((T, N)) for _ in range(6))
     C = np.empty((T, 2))
@@ -337,8 +428,12 @@ def _variant_params(args):
     return kw
 
 
-def run_case(name, agents=None, seed=0, duration=None, target_speed=0.05, **variants):
+def run_case(name, agents=None, seed=0, duration=None, target_speed=0.05, headings='tangential',
+             **variants):
     """Run one named case; returns a JSON-ready dict (and the Result when there is one)."""
+    if name in ('deploy', 'join') and headings != 'tangential':
+        raise ValueError(f'headings apply to the car cases, not to {name!r} (phases only), '
+                         f'got headings = {headings!r}')
     if name == 'deploy':
         N = agents or 10
         phi0 = initial_angles(N, seed, 0.05)
@@ -389,23 +484,27 @@ def run_case(name, agents=None, seed=0, duration=None, target_speed=0.05, **vari
         res = cen.plan((x, y, th), g0, sch, P, max_iter=10 if which == 'moving' else 30)
         wall = time.perf_counter() - t0
         cfg = ConvoyConfig(N=N, duration=duration or tf_plan, dt=dt_plan, strategy='centralized',
-                           schedule=sch, angles=tuple(angles), gamma=tuple(res.gamma))
+                           schedule=sch, angles=tuple(angles), gamma=tuple(res.gamma),
+                           headings=headings)
         sim = simulate(cfg)
         out = {'case': name, 'N': N, 'gamma0': list(g0), 'gamma': [float(g) for g in res.gamma],
                'iterations': len(res.J) - 1, 'J': [float(j) for j in res.J],
                'grad_norm': res.grad_norm, 'converged': res.converged, 'plan_wall_s': wall}
+        if headings != 'tangential':
+            out['headings'] = headings
         out.update(summarize(sim, [[0.0, float(sim.t[-1])]]))
         return out, sim
     if name == 'static':
         N = agents or 4
         cfg = ConvoyConfig(N=N, duration=duration or 20.0, seed=seed,
-                           params=AgentParams(**variants))
+                           params=AgentParams(**variants), headings=headings)
     elif name == 'decentralized':
         cfg = ConvoyConfig(N=agents or 4, duration=duration or 75.0, seed=seed, jitter=0.5,
-                           schedule=phases_552(target_speed), params=AgentParams(**variants))
+                           schedule=phases_552(target_speed), params=AgentParams(**variants),
+                           headings=headings)
     elif name == 'experiment':
         cfg = ConvoyConfig(N=agents or 3, duration=duration or 40.0, seed=seed, comm_every=20,
-                           jitter=0.5,
+                           jitter=0.5, headings=headings,
                            schedule=phases_experiment(), params=AgentParams(**variants))
     else:
         raise ValueError(f'unknown case {name!r}; one of {", ".join(CASES)}')
@@ -413,6 +512,8 @@ def run_case(name, agents=None, seed=0, duration=None, target_speed=0.05, **vari
     out = {'case': name, 'N': cfg.N, 'seed': seed,
            'variants': {k: getattr(cfg.params, k) for k in ('balance_cost', 'consensus',
                                                             'target_prediction', 'alpha')}}
+    if headings != 'tangential':
+        out['headings'] = headings
     out.update(summarize(sim))
     out['spacing_initial'] = float(sim.spacing_error[0])
     out['spacing_final'] = float(sim.spacing_error[-1])
@@ -480,6 +581,9 @@ def main(args=None):
                     choices=('hold', 'constant_velocity'))
     ap.add_argument('--target-speed', dest='target_speed', type=float, default=0.05,
                     help='target speed in the decentralized case [m/s] (default 0.05)')
+    ap.add_argument('--headings', choices=HEADINGS, default='tangential',
+                    help='initial headings: tangential (default), readiness (the Ch. 4 optimum '
+                         'for this N, radius and wheelbase) or uniform (theta0 = 0)')
     ap.add_argument('--plot', metavar='PNG', help='write a Fig. 5.8-5.12 style plot')
     ns = ap.parse_args(args)
     try:
@@ -490,7 +594,7 @@ def main(args=None):
         if not 0 <= ns.target_speed <= 1.0:
             raise ValueError(f'--target-speed must be in [0, 1] m/s, got {ns.target_speed}')
         out, sim = run_case(ns.case, ns.agents, ns.seed, ns.duration, ns.target_speed,
-                            **_variant_params(ns))
+                            ns.headings, **_variant_params(ns))
     except ValueError as exc:
         print(f'error: {exc}', file=sys.stderr)
         return 2
