@@ -181,9 +181,10 @@ def _check_deviation(dev, N, headings):
 
 
 #: Parameters of the readiness problem behind ``headings = 'readiness'`` besides N, R and l:
-#: the defaults of ``merlin readiness`` (eps = 0.1 m, phi = 0, jump 0.1 m, T = 12 s, 16 directions).
-READINESS_FIXED = {k: rd.DEFAULTS[k] for k in ('eps', 'phi', 'perturbation', 'horizon',
-                                                 'n_directions', 'dt')}
+#: the defaults of ``merlin readiness`` (eps = 0.1 m, phi = 0, jump 0.1 m, T = 12 s,
+#: 16 directions, RK4 step 0.1 s).
+READINESS_FIXED = {k: rd.DEFAULTS[k]
+                   for k in ('eps', 'phi', 'perturbation', 'horizon', 'n_directions', 'dt')}
 _READINESS_CACHE = {}
 
 
@@ -209,7 +210,7 @@ def readiness_deviation(N, radius, wheelbase):
 
 
 def start_headings(config, angles, r0):
-    """Initial headings [rad] of ``config.headings`` at the polar ``angles`` [rad] (CCW ring)."""
+    """Return the initial headings [rad] of ``config.headings`` at the polar ``angles`` [rad]."""
     angles = np.asarray(angles, dtype=float)
     if config.headings == 'uniform':
         return np.zeros_like(angles)                                  # Fig. 4.4: theta0 = 0
