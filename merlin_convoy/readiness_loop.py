@@ -187,7 +187,8 @@ def paired(rows, a='readiness', b='tangential'):
     Return the per-direction differences ``a - b`` of each kick that ran both heading sets.
 
     ``peak_diff_mean`` / ``peak_diff_max_abs`` [m], ``peak_rel_max_abs``
-    (``max |peak_a - peak_b| / peak_b``) and ``recovery_diff_max_abs`` [s]
+    (``max |peak_a - peak_b| / peak_b``; ``None`` when a ``peak_b`` is below
+    1 mm, where a ratio means nothing) and ``recovery_diff_max_abs`` [s]
     (``None`` unless both recovered in every direction).
     """
     by = {(r['kick'], r['headings']): r for r in rows}
@@ -197,13 +198,14 @@ def paired(rows, a='readiness', b='tangential'):
             continue
         ra, rb = by[(r['kick'], a)]['per_direction'], r['per_direction']
         dp = [x['peak'] - y['peak'] for x, y in zip(ra, rb)]
-        rel = [abs(d) / y['peak'] for d, y in zip(dp, rb)]
+        rel = (max(abs(d) / y['peak'] for d, y in zip(dp, rb))
+               if min(y['peak'] for y in rb) >= 1e-3 else None)
         rec = [(x['recovery'], y['recovery']) for x, y in zip(ra, rb)]
         drec = (max(abs(x - y) for x, y in rec)
                 if all(x is not None and y is not None for x, y in rec) else None)
         out.append({'kick': r['kick'], 'pair': f'{a} - {b}', 'peak_diff_mean': float(np.mean(dp)),
                     'peak_diff_max_abs': float(np.max(np.abs(dp))),
-                    'peak_rel_max_abs': float(max(rel)), 'recovery_diff_max_abs': drec})
+                    'peak_rel_max_abs': rel, 'recovery_diff_max_abs': drec})
     return out
 
 
@@ -227,8 +229,9 @@ def markdown(out):
                   '| max \\|Δpeak\\| / peak | max \\|Δrecovery\\| [s] |',
                   '|---|---|---|---|---|---|']
         for p in out['paired']:
+            rel = '—' if p['peak_rel_max_abs'] is None else f'{p["peak_rel_max_abs"]:.1%}'
             lines.append(f'| {p["kick"]} | {p["pair"]} | {p["peak_diff_mean"]:+.4f} | '
-                         f'{p["peak_diff_max_abs"]:.4f} | {100 * p["peak_rel_max_abs"]:.1f} % | '
+                         f'{p["peak_diff_max_abs"]:.4f} | {rel} | '
                          f'{_fmt(p["recovery_diff_max_abs"], ".2f")} |')
     return '\n'.join(lines)
 
