@@ -116,11 +116,13 @@ def recovery_time(t, e, threshold):
 
 
 def run_one(N, radius, headings, kick, direction, duration, strategy='decentralized',
-            heading_deviation=None, settle_window=5.0, params=None):
-    """One kicked run from the balanced ring; returns ``(metrics dict, Result)``."""
+            heading_deviation=None, settle_window=5.0, params=None, angles=None):
+    """One kicked run (from the balanced ring unless ``angles``); returns ``(metrics, Result)``."""
+    if angles is None:
+        angles = TWO_PI * np.arange(N) / N
     cfg = off.ConvoyConfig(N=N, duration=duration, strategy=strategy,
                            schedule=kick_schedule(radius, kick.speed, direction, kick.duration),
-                           angles=tuple(TWO_PI * np.arange(N) / N), headings=headings,
+                           angles=tuple(float(a) for a in angles), headings=headings,
                            heading_deviation=heading_deviation,
                            params=params or AgentParams())
     sim = off.simulate(cfg)
@@ -144,9 +146,15 @@ def _aggregate(runs):
 
 
 def compare(N=4, radius=2.5, kicks=DEFAULT_KICKS, directions=8, duration=30.0,
-            headings=off.HEADINGS, strategy='decentralized', settle_window=5.0):
+            headings=off.HEADINGS, strategy='decentralized', settle_window=5.0, jitter=None,
+            seeds=(0,)):
     """
     Kick the convoy from each heading set in each direction; aggregate per (kick, headings).
+
+    The start is the balanced ring, or with ``jitter`` in ``(0, 1)`` the
+    balanced angles each moved by up to ``jitter pi / N`` (one draw per
+    seed of ``seeds``, :func:`merlin_convoy.offline.initial_angles`); every
+    direction runs with every draw.
 
     Returns a JSON-ready dict: ``parameters``, ``deviation_deg`` (the
     readiness deviations used, positive inward), and ``rows``, one per
@@ -158,6 +166,10 @@ def compare(N=4, radius=2.5, kicks=DEFAULT_KICKS, directions=8, duration=30.0,
     for h in headings:
         if h not in off.HEADINGS:
             raise ValueError(f'headings must be among {"|".join(off.HEADINGS)}, got {h!r}')
+    if jitter is not None and not 0 < jitter < 1:
+        raise ValueError(f'jitter must be in (0, 1), got {jitter}')
+    starts = ([None] if jitter is None else
+              [off.initial_angles(N, int(sd), min(0.2, math.pi / N), jitter) for sd in seeds])
     P = AgentParams()
     ell = P.wheelbase if strategy == 'decentralized' else off.ConvoyConfig.central_wheelbase
     dev = off.readiness_deviation(N, radius, ell)
@@ -166,7 +178,8 @@ def compare(N=4, radius=2.5, kicks=DEFAULT_KICKS, directions=8, duration=30.0,
         psis = [0.0] if kick.speed == 0 else [TWO_PI * k / directions for k in range(directions)]
         for h in headings:
             runs = [run_one(N, radius, h, kick, psi, duration, strategy,
-                            settle_window=settle_window, params=P)[0] for psi in psis]
+                            settle_window=settle_window, params=P, angles=a)[0]
+                    for psi in psis for a in starts]
             row = {'kick': kick.label, 'speed': kick.speed,
                    'kick_duration': kick.duration if math.isfinite(kick.duration) else None,
                    'threshold': kick.threshold, 'headings': h}
@@ -175,7 +188,8 @@ def compare(N=4, radius=2.5, kicks=DEFAULT_KICKS, directions=8, duration=30.0,
             rows.append(row)
     params = {'N': N, 'radius': radius, 'duration': duration, 'dt': P.dt,
               'directions': directions, 'strategy': strategy, 'wheelbase': ell,
-              'settle_window': settle_window,
+              'settle_window': settle_window, 'jitter': jitter,
+              'seeds': list(seeds) if jitter is not None else None,
               'readiness_problem': dict(off.READINESS_FIXED, n_followers=N, radius=radius,
                                         wheelbase=ell)}
     return {'parameters': params, 'deviation_deg': [math.degrees(d) for d in dev],
@@ -263,6 +277,10 @@ def main(argv=None):
                     help='comma-separated SPEED[:DURATION[:THRESHOLD]] in m/s, s (inf: held), '
                          'm; default 0,0.1:2,0.2:2,0.1:inf:0.12')
     ap.add_argument('--strategy', choices=off.STRATEGIES, default='decentralized')
+    ap.add_argument('--jitter', type=float, default=None,
+                    help='start from balanced angles moved by up to JITTER pi / N (0 < J < 1), '
+                         'one draw per seed; default: the balanced ring')
+    ap.add_argument('--seeds', default='0', help='comma-separated seeds of --jitter (default 0)')
     ns = ap.parse_args(argv)
     try:
         if ns.agents < 3:
@@ -272,8 +290,9 @@ def main(argv=None):
         if not ns.duration > 0:
             raise ValueError(f'--duration must be > 0 s, got {ns.duration}')
         kicks = _kick_list(ns.kicks) if ns.kicks else DEFAULT_KICKS
+        seeds = tuple(int(x) for x in ns.seeds.split(','))
         out = compare(ns.agents, ns.radius, kicks, ns.directions, ns.duration,
-                      strategy=ns.strategy)
+                      strategy=ns.strategy, jitter=ns.jitter, seeds=seeds)
     except ValueError as exc:
         print(f'error: {exc}', file=sys.stderr)
         return 2
@@ -282,8 +301,10 @@ def main(argv=None):
     else:
         if not ns.markdown:
             p = out['parameters']
+            start = ('balanced ring' if p['jitter'] is None
+                     else f'jitter {p["jitter"]:g}, seeds {p["seeds"]}')
             print(f'N = {p["N"]}, R = {p["radius"]} m, {p["strategy"]}, {p["duration"]:g} s, '
-                  f'{p["directions"]} kick directions; readiness deviation '
+                  f'{start}, {p["directions"]} kick directions; readiness deviation '
                   + ', '.join(f'{d:.3f}' for d in out['deviation_deg']) + ' deg (inward)')
         print(markdown(out))
     return 0

@@ -151,3 +151,13 @@ def test_comparison_cli_bad_input(capsys):
     assert 'kick duration must be > 0 s' in err and err.count('\n') == 1
     assert L.main(['--agents', '2']) == 2
     assert '--agents must be >= 3, got 2' in capsys.readouterr().err
+
+
+def test_jittered_starts_run_every_direction_with_every_seed():
+    out = L.compare(kicks=(L.Kick(0.1),), directions=2, duration=0.2, headings=('tangential',),
+                    jitter=0.25, seeds=(0, 1))
+    (row,) = out['rows']
+    assert row['runs'] == 4
+    assert [r['direction_deg'] for r in row['per_direction']] == pytest.approx([0, 0, 180, 180])
+    with pytest.raises(ValueError, match='jitter must be in'):
+        L.compare(jitter=1.5)
