@@ -102,10 +102,10 @@ def test_kick_is_a_velocity_step_at_t0():
 
 @pytest.fixture(scope='module')
 def small():
-    """Run the comparison command on 2 directions, one 0.2 m kick, 6 s of sim time."""
+    """Run the comparison command on 2 directions, one 0.2 m kick, 5 s of sim time."""
     buf = io.StringIO()
     with contextlib.redirect_stdout(buf):
-        rc = L.main(['--json', '--directions', '2', '--duration', '6', '--kicks', '0.1:2'])
+        rc = L.main(['--json', '--directions', '2', '--duration', '5', '--kicks', '0.1:2'])
     assert rc == 0
     return json.loads(buf.getvalue())
 
@@ -119,7 +119,7 @@ def test_comparison_values_are_what_the_simulator_gives(small):
     assert run['direction_deg'] == pytest.approx(180.0)
     # rebuilt by hand from the simulator: target kicked to 0.1 m/s along -x for 2 s
     sch = Schedule(r0=2.5, phases=(Phase(0.0, (-0.1, 0.1 * math.sin(math.pi))), Phase(2.0)))
-    sim = off.simulate(off.ConvoyConfig(N=4, duration=6.0, schedule=sch, angles=ANGLES4,
+    sim = off.simulate(off.ConvoyConfig(N=4, duration=5.0, schedule=sch, angles=ANGLES4,
                                         headings='readiness', heading_deviation=dev))
     e = np.abs(sim.radial_error).max(axis=1)
     last_above = max(k for k in range(e.size) if e[k] > 0.05)
