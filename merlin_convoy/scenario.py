@@ -33,7 +33,8 @@ import yaml
 
 #: Keys of the ``merlin_scenario`` entry of a convoy file.
 META_KEYS = ('controller', 'description', 'duration', 'agents', 'robots', 'placement', 'seed',
-             'jitter', 'min_gap', 'radius0', 'settle', 'offline_case', 'headings')
+             'jitter', 'min_gap', 'radius0', 'settle', 'offline_case', 'headings',
+             'heading_deviation')
 PLACEMENTS = ('jitter', 'random', 'given')
 #: Cases of :func:`merlin_convoy.offline.run_case` that run offline only (no cars, or a
 #: centralized plan).
@@ -108,6 +109,43 @@ def _placement(meta, fname, n, sched, seed, sim, robots):
     return {r: (float(x[i]), float(y[i]), float(th[i])) for i, r in enumerate(robots)}
 
 
+def _headings(meta, fname, initial, robots, sched, wheelbase):
+    """
+    Apply ``merlin_scenario.headings`` to the initial poses (issue 9).
+
+    ``tangential`` (default) keeps the poses; ``uniform`` sets every heading
+    to 0 (Fig. 4.4); ``readiness`` turns each car from tangential by Ch. 4's
+    optimal deviation (positive inward), ``heading_deviation`` [rad] if given
+    (one value or one per agent), else
+    :func:`merlin_convoy.offline.readiness_deviation` for this N, initial
+    radius and wheelbase.
+    """
+    from merlin_convoy import offline as off
+    kind = meta.get('headings', 'tangential')
+    if kind not in off.HEADINGS:
+        raise ScenarioError(f"{fname}: merlin_scenario.headings = '{kind}' is not one of "
+                            f"{', '.join(off.HEADINGS)}")
+    dev = meta.get('heading_deviation')
+    if dev is not None and kind != 'readiness':
+        raise ScenarioError(f'{fname}: heading_deviation is only used with headings: readiness')
+    if kind == 'tangential':
+        return initial
+    c = sched.c(0.0)
+    ang = [math.atan2(initial[r][1] - c[1], initial[r][0] - c[0]) for r in robots]
+    if kind == 'uniform':
+        th = [0.0] * len(robots)
+    else:
+        r0 = math.hypot(initial[robots[0]][0] - c[0], initial[robots[0]][1] - c[1])
+        if dev is None:
+            dev = off.readiness_deviation(len(robots), r0, wheelbase)
+        try:
+            dev = off._check_deviation(dev, len(robots), kind)
+        except ValueError as exc:
+            raise ScenarioError(f'{fname}: {exc}') from None
+        th = [a + 0.5 * math.pi + d for a, d in zip(ang, dev)]        # positive inward
+    return {r: (initial[r][0], initial[r][1], float(th[i])) for i, r in enumerate(robots)}
+
+
 def from_doc(doc, path, seed=None, agents=None):
     """Validate the convoy scenario ``doc`` read from ``path`` (a :class:`ConvoyScenario`)."""
     path = Path(path)
@@ -145,12 +183,8 @@ def from_doc(doc, path, seed=None, agents=None):
                 raise ScenarioError(f'{fname}: {r}: convoy_agent ts = {cfgs[r].ts} s must equal '
                                     f'the sim ts = {ts} s (rates are counted in sim steps)')
         initial = _placement(meta, fname, n, sched, seed, sim, robots)
-        headings = meta.get('headings', 'tangential')
-        if headings != 'tangential':
-            from merlin_convoy.offline import initial_headings
-            th = initial_headings(headings, [initial[r] for r in robots], sched)
-            initial = {r: (initial[r][0], initial[r][1], float(th[i]))
-                       for i, r in enumerate(robots)}
+        initial = _headings(meta, fname, initial, robots, sched,
+                            cfgs[robots[0]].params.wheelbase)
         return ConvoyScenario(
             name=path.stem, path=path, description=str(meta.get('description', '')),
             duration=number(meta, 'duration', 60.0, fname, low=ts), ts=ts, robots=robots,

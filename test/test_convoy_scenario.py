@@ -215,3 +215,29 @@ def test_agent_defaults_are_the_texts():
     p = AgentParams()
     assert (p.t_f, p.dt, p.mu, p.beta_max, p.weights) == (2.0, 0.01, 0.001, 0.3,
                                                           (5.0, 10.0, 1.0, 30.0, 8.0))
+
+
+def test_headings_option_of_a_convoy_scenario(tmp_path):
+    import math as m
+    base = yaml.safe_load(S.resolve('convoy_experiment').read_text())
+
+    def load(**meta):
+        doc = yaml.safe_load(yaml.safe_dump(base))
+        doc['merlin_scenario']['ros__parameters'].update(meta)
+        f = tmp_path / 'h.yaml'
+        f.write_text(yaml.safe_dump(doc))
+        return S.load(str(f))
+    tang = load()
+    for r in tang.robots:
+        x, y, th = tang.initial[r]
+        assert m.isclose(m.remainder(th - m.atan2(y, x) - m.pi / 2, 2 * m.pi), 0.0, abs_tol=1e-12)
+    assert all(p[2] == 0.0 for p in load(headings='uniform').initial.values())
+    ready = load(headings='readiness', heading_deviation=0.05)
+    for r in ready.robots:
+        x, y, th = ready.initial[r]
+        assert m.remainder(th - m.atan2(y, x) - m.pi / 2, 2 * m.pi) == pytest.approx(0.05)
+        assert (x, y) == tang.initial[r][:2]
+    with pytest.raises(S.ScenarioError, match="headings = 'inward' is not one of"):
+        load(headings='inward')
+    with pytest.raises(S.ScenarioError, match='heading_deviation is only used with headings'):
+        load(heading_deviation=0.05)
