@@ -4,6 +4,7 @@ Glue shared by every merlin node: start-up, parameters, message conversion.
 Nodes stay thin adapters: they declare parameters through :func:`declare`,
 convert messages with the functions here and call the pure libraries.
 """
+import functools
 import math
 import os
 import re
@@ -489,19 +490,38 @@ def shared_section(key):
 
 
 def shared_param_names(argv):
-    """Names set in a shared section (:func:`shared_section`) of any params file of ``argv``."""
-    import yaml
+    """
+    Names set in a shared section (:func:`shared_section`) of any params file of ``argv``.
+
+    Each distinct file is parsed once per process and content (``merlin
+    compose`` checks every node against the arguments of all its nodes: 40
+    nodes sharing one file would otherwise parse it 1600 times, tens of
+    seconds of CPU before the executor spins).
+    """
     out = set()
-    for path in _ros_args(argv)[0]:
+    for path in dict.fromkeys(_ros_args(argv)[0]):
         try:
-            with open(path, encoding='utf-8') as f:
-                doc = yaml.safe_load(f)
-        except (OSError, UnicodeDecodeError, yaml.YAMLError):
+            st = os.stat(path)
+        except OSError:
             continue
-        for key, body in (doc.items() if isinstance(doc, dict) else ()):
-            if shared_section(key) and isinstance(body, dict):
-                out.update(_flat_names(body.get('ros__parameters') or {}))
+        out.update(_shared_names_of_file(path, st.st_mtime_ns, st.st_size))
     return out
+
+
+@functools.lru_cache(maxsize=64)
+def _shared_names_of_file(path, mtime_ns, size):
+    """Shared-section names of the params file ``path`` (cached by its mtime and size)."""
+    import yaml
+    try:
+        with open(path, encoding='utf-8') as f:
+            doc = yaml.safe_load(f)
+    except (OSError, UnicodeDecodeError, yaml.YAMLError):
+        return frozenset()
+    out = set()
+    for key, body in (doc.items() if isinstance(doc, dict) else ()):
+        if shared_section(key) and isinstance(body, dict):
+            out.update(_flat_names(body.get('ros__parameters') or {}))
+    return frozenset(out)
 
 
 def _flat_names(d, prefix=''):
