@@ -8,12 +8,22 @@ The way a ROS 2 component container runs components, but for rclpy nodes:
 
 Each ``--node EXECUTABLE ARGS...`` is one node with its own arguments (its
 ``--ros-args`` apply to it alone), built by the executable's ``compose(argv)``
-function.  All nodes share one ``SingleThreadedExecutor``.  ``merlin
-scenario --compose N`` uses it to run a large formation on few cores.
+function.  All nodes share one executor: ``--executor events`` (the
+default, before the first ``--node``) is rclpy's experimental
+``EventsExecutor``, ``--executor single`` the ``SingleThreadedExecutor``.
+The SingleThreadedExecutor rebuilds its wait set from every entity of every
+node (publishers' and subscriptions' QoS event handlers, parameter services,
+timers) before each callback, so its cost per callback grows with the number
+of nodes; the EventsExecutor is driven by the middleware's events and does
+not.  ``merlin scenario --compose N`` uses this to run a large formation on
+few cores.
 """
 import sys
 
 from merlin.ros_util import run
+
+#: ``--executor`` choices: the name :func:`merlin.ros_util.run` takes.
+EXECUTORS = ('events', 'single')
 
 COMPOSABLE = {
     'follower': 'merlin_formation.follower_node',
@@ -28,8 +38,10 @@ def parse(argv):
     """
     Split ``--node EXE ARGS... --node ...`` into ``[(executable, [args...]), ...]``.
 
-    Raises ``ValueError`` naming the problem.
+    Raises ``ValueError`` naming the problem.  ``--executor`` options before
+    the first ``--node`` are read by :func:`parse_executor`, not here.
     """
+    argv = parse_executor(argv)[1]
     if not argv or argv[0] != '--node':
         raise ValueError('give one --node EXECUTABLE [ARGS...] per node')
     out = []
@@ -47,9 +59,26 @@ def parse(argv):
     return out
 
 
+def parse_executor(argv):
+    """
+    Split leading ``--executor NAME`` off ``argv``: ``(name, rest)``; default ``events``.
+
+    Raises ``ValueError`` for a name not in :data:`EXECUTORS`.
+    """
+    argv = list(argv)
+    name = EXECUTORS[0]
+    while argv[:1] == ['--executor']:
+        if len(argv) < 2 or argv[1] not in EXECUTORS:
+            got = argv[1] if len(argv) > 1 else ''
+            raise ValueError(f"--executor '{got}' must be one of {', '.join(EXECUTORS)}")
+        name, argv = argv[1], argv[2:]
+    return name, argv
+
+
 def main(args=None):
     argv = list(sys.argv if args is None else args)[1:]
     try:
+        executor = parse_executor(argv)[0]
         nodes = parse(argv)
     except ValueError as exc:
         sys.stderr.write(f'merlin compose: {exc}\n')
@@ -61,7 +90,7 @@ def main(args=None):
         for exe, node_argv in nodes:
             made += importlib.import_module(COMPOSABLE[exe]).compose(node_argv)
         return made
-    return run(factory, ['compose'])
+    return run(factory, ['compose'], executor=executor)
 
 
 if __name__ == '__main__':

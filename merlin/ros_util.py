@@ -48,7 +48,8 @@ def run(node_factory, args=None, executor='single'):
     Run one node (or several) the demo_nodes_py way; return a process exit code.
 
     ``node_factory()`` returns a node or a list of nodes that share the
-    process and one SingleThreadedExecutor.  A :class:`StartupError` raised
+    process and one executor: the SingleThreadedExecutor, or with
+    ``executor='events'`` rclpy's experimental EventsExecutor.  A :class:`StartupError` raised
     while they are built (bad parameters, gains outside the stability
     region, ...) is logged as one clear line and gives exit code 2, never a
     traceback; so are rclpy's parameter exceptions (a ``-p`` value outside

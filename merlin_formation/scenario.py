@@ -309,6 +309,7 @@ class NodeSpec:
     nodes: int = 1                       # nodes in the process (delay_buffer --link ...)
     label: str = ''                      # log name, when namespace + name do not tell
     sim_time: bool = True                # run on /clock (use_sim_time)
+    executor: str = ''                   # compose: --executor (merlin.compose.EXECUTORS)
 
     def ros_args(self, params_file, use_sim_time=True):
         """
@@ -318,7 +319,7 @@ class NodeSpec:
         arguments are ``--node EXECUTABLE ARGS...`` for each of them.
         """
         if self.executable == 'compose':
-            return [
+            return (['--executor', self.executor] if self.executor else []) + [
                 a for spec in self.arguments
                 for a in ['--node', spec.executable] + spec.ros_args(params_file, use_sim_time)]
         use_sim_time = use_sim_time and self.sim_time and self.executable != 'sim'
@@ -347,7 +348,7 @@ def _param_text(v):
 
 
 def node_specs(scn, summary_file=None, sim_overrides=(), extra_subscribers=0,
-               group_buffers=0, lockstep=True, compose=0, observers=()):
+               group_buffers=0, lockstep=True, compose=0, observers=(), executor='events'):
     """
     Every node of the scenario, each to run in its own process.
 
@@ -357,7 +358,8 @@ def node_specs(scn, summary_file=None, sim_overrides=(), extra_subscribers=0,
     link in large formations.  With ``compose = n > 0`` the nodes run
     together the way a component container runs them (``merlin compose``):
     sim, leader and monitor in one process, the followers and delay buffers
-    in ``n`` more.
+    in ``n`` more, each process with one ``executor`` (``merlin compose
+    --executor``).
 
     The same list feeds the ``scenario`` runner and the launch file.  The
     simulator is told how many subscribers each ``odom`` topic will have
@@ -415,7 +417,7 @@ def node_specs(scn, summary_file=None, sim_overrides=(), extra_subscribers=0,
                    sim_time=False)
     specs = [sim] + specs
     if compose > 0:
-        specs = composed(specs, compose)
+        specs = composed(specs, compose, executor)
     return specs
 
 
@@ -452,11 +454,12 @@ def robot_specs(ns, leader, delay=True):
     return specs
 
 
-def composed(specs, n):
+def composed(specs, n, executor=''):
     """
     Group the specs into ``merlin compose`` processes: the station, then ``n`` for the rest.
 
-    A link's delay buffer and follower stay in the same process.
+    A link's delay buffer and follower stay in the same process; each
+    process spins its nodes with ``executor`` (``''``: compose's default).
     """
     station = [s for s in specs if s.executable in ('sim', 'leader', 'monitor')]
     rest = [s for s in specs if s not in station]
@@ -465,4 +468,4 @@ def composed(specs, n):
         by_ns.setdefault(s.namespace, []).append(s)
     groups = [station] + [[s for ns in list(by_ns)[i::n] for s in by_ns[ns]] for i in range(n)]
     return [NodeSpec('compose', 'compose', '', arguments=tuple(g), nodes=len(g),
-                     label=f'compose{i}') for i, g in enumerate(groups) if g]
+                     label=f'compose{i}', executor=executor) for i, g in enumerate(groups) if g]

@@ -49,6 +49,10 @@ def parse_args(argv):
                     help='run the nodes like a component container (merlin compose): sim, '
                          'leader and monitor in one process, followers and delay buffers in N '
                          'more (N = 1 without a value); default: one process per node')
+    ap.add_argument('--executor', choices=('events', 'single'), default='events',
+                    help="with --compose: each process's executor, rclpy's EventsExecutor "
+                         '(default) or the SingleThreadedExecutor (slower per callback the more '
+                         'nodes share it)')
     ap.add_argument('--lockstep-timeout', type=float, metavar='S',
                     help="the sim's lockstep_timeout [s wall]: a controller silent this long "
                          'fails the run, naming it and the step (default: the file, else 10)')
@@ -242,7 +246,7 @@ def run_ros(scn, args, out):
                              if args.lockstep_timeout is not None else ()),
                          extra_subscribers=1 if record else 0,   # the recorder's bag
                          group_buffers=args.group_buffers, lockstep=not args.free_run,
-                         compose=args.compose,
+                         compose=args.compose, executor=args.executor,
                          observers=('/scenario_recorder',) if record else ())
     dds_environment(out, len(specs) + 1)
     rclpy.init(args=[])

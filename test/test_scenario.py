@@ -103,10 +103,25 @@ def test_composed_specs_keep_each_link_in_one_process_and_every_node():
     assert sorted(flat) == sorted((s.executable, s.ros_args('f.yaml')) for s in plain)
 
 
+def test_composed_processes_name_their_executor():
+    from merlin.compose import parse, parse_executor
+    scn = S.load('v_formation')
+    for want in ('events', 'single'):
+        specs = S.node_specs(scn, compose=1, executor=want)
+        for s in specs:
+            args = s.ros_args('f.yaml')
+            assert args[:2] == ['--executor', want]
+            assert parse_executor(args) == (want, args[2:])
+            assert parse(args) == parse(args[2:])
+    assert parse_executor(['--node', 'sim'])[0] == 'events'       # the default
+
+
 @pytest.mark.parametrize('argv,needle', [
     ([], 'give one --node'), (['follower'], 'give one --node'),
     (['--node'], 'needs an EXECUTABLE'),
-    (['--node', 'tune'], 'not composable')])
+    (['--node', 'tune'], 'not composable'),
+    (['--executor', 'multi', '--node', 'sim'], "--executor 'multi' must be one of"),
+    (['--executor'], "--executor '' must be one of")])
 def test_compose_refuses_bad_arguments(argv, needle):
     from merlin.compose import parse
     with pytest.raises(ValueError, match=needle):
