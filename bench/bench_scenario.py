@@ -17,9 +17,11 @@ scenario (a two-level tree on a straight leader path) without recording, in
 each process mode: one process per node (the default, as on robots), delay
 buffers five to a process (``--group-buffers 5``), and ``--compose`` (sim,
 leader and monitor in one process, the followers and buffers in one or two
-more).  For each mode it prints the median real-time factor, CPU seconds per
-kind of process, peak RSS, and where the time goes: deliveries per step
-(from the node graph) and CPU per delivery.  The free-running runs drop the
+more) with rclpy's EventsExecutor (the default of ``--compose``) and, for
+comparison, with the SingleThreadedExecutor (``--executor single``).  For
+each mode it prints the median real-time factor, CPU seconds per kind of
+process, peak RSS, and where the time goes: deliveries per step (from the
+node graph) and CPU per delivery.  The free-running runs drop the
 lockstep and let /clock run at a fixed rate, to show where that stops being
 correct.
 """
@@ -170,6 +172,8 @@ def main():
              'v_formation', True)
         runs('1 leader + 4 followers (v_formation, --compose, recording)', 'v_formation',
              True, '--compose')
+        runs('1 leader + 4 followers (v_formation, --compose --executor single, recording)',
+             'v_formation', True, '--compose', '--executor', 'single')
     if a.only in (None, 'free'):
         for rate in (2.0, 5.0, 10.0):
             scn = S.load('v_formation')
@@ -185,6 +189,8 @@ def main():
              '--group-buffers', '5')
         runs('1 leader + 20 followers (--compose, no recording)', y, False, '--compose')
         runs('1 leader + 20 followers (--compose 2, no recording)', y, False, '--compose', '2')
+        runs('1 leader + 20 followers (--compose 2 --executor single, no recording)', y, False,
+             '--compose', '2', '--executor', 'single')
     print(f'1-minute load average {os.getloadavg()[0]:.2f} at the end')
 
 

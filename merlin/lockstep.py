@@ -219,15 +219,19 @@ class AnswerTracker:
 
     Only a command stamped exactly like the step counts; a watchdog stop
     (``frame_id`` :data:`WATCHDOG`) never does.  ``counts`` says what was
-    ignored.
+    ignored.  A controller answers again when the sim resends the odometry
+    of a step it already answered (its first answer can go out before its
+    writer matched the sim's reader, and is lost): such a repeat of an
+    answer already counted is a ``repeated_answer``, not a late one.
     """
 
     def __init__(self, robots):
         self.robots = list(robots)
         self.step = None
         self.answers = {}
+        self.answered = {}          # robot -> stamp [ns] of its newest counted answer
         self.counts = {'answers': 0, 'watchdog_commands': 0, 'late_answers': 0,
-                       'early_answers': 0}
+                       'early_answers': 0, 'repeated_answers': 0}
 
     def start(self, t_ns, robots=None):
         if robots is not None:
@@ -243,15 +247,17 @@ class AnswerTracker:
         if frame_id == WATCHDOG:
             self.counts['watchdog_commands'] += 1
             return False
+        if self.step is not None and t_ns <= self.answered.get(robot, -1):
+            self.counts['repeated_answers'] += 1
+            return False
         if self.step is None or t_ns < self.step:
             self.counts['late_answers'] += 1
             return False
         if t_ns > self.step:
             self.counts['early_answers'] += 1
             return False
-        if robot in self.answers:
-            return False
         self.answers[robot] = payload
+        self.answered[robot] = t_ns
         self.counts['answers'] += 1
         return True
 

@@ -98,7 +98,10 @@ class FollowerNode(Node):
         self.last_status = None
         self.last_own_wall = None
         self.watchdog_stopped = False
-        self.cmd = TwistStamped()
+        self.cmd = TwistStamped()               # the newest answer (lockstep: of answered_ns)
+        self.stop_cmd = TwistStamped()          # the watchdog's stop, never an answer
+        self.answered_ns = None
+        self.repeated_answers = 0
         self.diag = DiagReport(self.get_fully_qualified_name(), self.get_namespace())
         self.pub_cmd = self.create_publisher(TwistStamped, 'cmd_vel', 50)
         self.pub_form = self.create_publisher(DiagnosticArray, 'formation', 50)
@@ -181,14 +184,21 @@ class FollowerNode(Node):
     def on_own_step(self, msg):
         self.last_own_wall = now_sec(self)
         self.watchdog_stopped = False
-        self.gate.on_own(stamp_ns(msg.header.stamp), msg)
+        t_ns = stamp_ns(msg.header.stamp)
+        if t_ns == self.answered_ns:
+            # the sim resends the odometry of a step it has no answer of: the answer went
+            # out before this writer matched the sim's reader (volatile), so send it again
+            self.repeated_answers += 1
+            self.pub_cmd.publish(self.cmd)
+        self.gate.on_own(t_ns, msg)
         self.run_steps()
 
     def run_steps(self):
-        for _, own, inputs in self.gate.ready_steps():
+        for t_ns, own, inputs in self.gate.ready_steps():
             for m in inputs['leader']:
                 self.follower.on_leader(odom_to_state(m))
             self.follower.on_own(odom_to_state(own))
+            self.answered_ns = t_ns
             self.answer(self.follower.command(), own.header.stamp)
 
     def check_parked(self):
@@ -212,7 +222,8 @@ class FollowerNode(Node):
         age = now_sec(self) - self.last_own_wall
         if age > self.own_timeout:
             self.watchdog_stopped = True
-            self.pub_cmd.publish(fill_cmd(self.cmd, now_sec(self), 0.0, 0.0, frame_id=WATCHDOG))
+            self.pub_cmd.publish(fill_cmd(self.stop_cmd, now_sec(self), 0.0, 0.0,
+                                          frame_id=WATCHDOG))
             self.get_logger().warning(f'own odometry silent for {age:.2f} s > own_timeout '
                                       f'{self.own_timeout} s: stopping the robot')
 
@@ -241,6 +252,7 @@ class FollowerNode(Node):
         values['own_out_of_order'] = self.follower.history.out_of_order
         if self.gate is not None:
             values['own_duplicates'] = self.gate.own_duplicates
+            values['repeated_answers'] = self.repeated_answers
             if isinstance(self.leader_in, DirectInput):
                 values['leader_duplicates'] = self.leader_in.duplicates
         text = 'tracking' if cmd.status == 'ok' else 'stopped: ' + WHY[cmd.status]

@@ -165,7 +165,8 @@ class SimNode(Node):
         if self.k == 0 and now - self.resent > 0.25:
             # the first odometry can reach a reader that matched just after it went out
             # (volatile topic): send it again to the robots that have not answered it;
-            # every receiver drops repeated stamps (and counts them)
+            # every receiver drops repeated stamps (and counts them); a controller that
+            # answered it already answers again (its first answer can be lost the same way)
             self.resent = now
             for name in self.answers.missing():
                 self.counts['odom_resends'] += 1

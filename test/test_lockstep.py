@@ -126,8 +126,12 @@ def test_the_sim_counts_only_answers_stamped_like_the_step_never_a_watchdog_stop
     assert a.missing() == ['r2']
     assert a.on_command('r2', step_ns(4, TS), 'base_link', None) and a.complete()
     assert a.counts == {'answers': 2, 'watchdog_commands': 1, 'late_answers': 1,
-                        'early_answers': 1}
+                        'early_answers': 1, 'repeated_answers': 1}
     a.start(step_ns(5, TS))
+    # a controller's second answer to the resent odometry of a step it answered arrives
+    # after the sim went on: a repeat, not a late answer
+    assert not a.on_command('r2', step_ns(4, TS), 'base_link', None)
+    assert a.counts['repeated_answers'] == 2 and a.counts['late_answers'] == 1
     a.drop('r2')
     assert a.missing() == ['r1']
 

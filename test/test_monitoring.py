@@ -121,6 +121,28 @@ def test_every_step_with_zero_periods(rcl):
     assert out['pub_cmd'][-1].header.frame_id == 'merlin2/base_link'
 
 
+def test_lockstep_follower_answers_the_resent_odometry_of_an_answered_step_again(rcl):
+    from nav_msgs.msg import Odometry
+    from merlin.ros_util import state_to_odom
+    node, out = _follower(rcl, 'lockstep:=true')
+    reports = []
+    node.pub_form.publish = reports.append
+    lead = state_to_odom(State(0.0, 2.0, 0.0, 0.0, 1.0, 0.0), Odometry())
+    own = state_to_odom(State(0.0, 0.0, 0.0, 0.0, 1.0, 0.0), Odometry())
+    node.on_own_step(own)
+    assert out['pub_cmd'] == []                        # parked: no leader data of t = 0 yet
+    node.on_leader_step(lead)
+    node.on_own_step(own)                              # the sim's resend: answer lost?
+    first, again = out['pub_cmd']
+    assert again is first and first.header.frame_id == 'merlin2/base_link'
+    assert (first.header.stamp.sec, first.header.stamp.nanosec) == (0, 0)
+    assert len(reports) == 1                           # computed once, reported once
+    assert node.gate.own_duplicates == 1 and node.repeated_answers == 1
+    node.last_own_wall -= 10.0                         # own odometry silent: watchdog stop
+    node.watchdog()
+    assert out['pub_cmd'][-1].header.frame_id == 'watchdog' and first.twist.linear.x != 0.0
+
+
 def test_long_periods_publish_once(rcl):
     node, out = _follower(rcl, 'values_period:=3600.0', 'diagnostics_period:=3600.0',
                           'markers_period:=3600.0')
