@@ -172,8 +172,9 @@ def test_every_shipped_scenario_equals_offline_at_every_step(tmp_path, name):
     assert_exact(run, name)
 
 
-@pytest.mark.parametrize('mode', [['--group-buffers', '2'], ['--compose'], ['--compose', '2']],
-                         ids=['group-buffers', 'compose', 'compose-2'])
+@pytest.mark.parametrize('mode', [['--group-buffers', '2'], ['--compose'], ['--compose', '2'],
+                                  ['--compose', '2', '--executor', 'single']],
+                         ids=['group-buffers', 'compose', 'compose-2', 'compose-2-single'])
 def test_grouped_and_composed_runs_equal_offline(tmp_path, mode):
     with Run(tmp_path, 'v_formation', '--duration', '30', *mode) as run:
         run.wait()
