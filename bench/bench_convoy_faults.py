@@ -88,8 +88,10 @@ def analyse(out, t_fault):
     live = [0, 2]
     ok = (spacing < 10.0) & (radial[:, live].max(axis=1) < 0.2)
     bad = np.nonzero(~ok & (t >= t_fault))[0]
-    recovered = t[bad[-1] + 1] if bad.size and bad[-1] + 1 < n else (t_fault if not bad.size
-                                                                       else None)
+    if not bad.size:
+        recovered = t_fault
+    else:
+        recovered = t[bad[-1] + 1] if bad[-1] + 1 < n else None
     return float(d.min()), (None if recovered is None else float(recovered - t_fault))
 
 

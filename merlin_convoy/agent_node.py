@@ -79,10 +79,13 @@ class AgentNode(Node):
         self.own_timeout = values['own_timeout']
         self.target_timeout = values['target_timeout']
         self.lockstep = values['lockstep']
-        self.cmd = TwistStamped()
+        self.cmd = TwistStamped()               # the newest answer (lockstep: of answered_ns)
+        self.stop_cmd = TwistStamped()          # the watchdog's stop, never an answer
+        self.answered_ns = None
         self.gamma_msg = Vector3Stamped()
         self.diag = DiagReport(self.get_fully_qualified_name(), self.get_namespace())
-        self.counts = {'target_stale': 0, 'watchdog_stops': 0, 'silent_neighbour_steps': 0}
+        self.counts = {'target_stale': 0, 'watchdog_stops': 0, 'silent_neighbour_steps': 0,
+                       'repeated_answers': 0}
         self.status = None
         self.k = 0                      # own steps (the communication rate counts them)
         self.first_t = None
@@ -153,7 +156,13 @@ class AgentNode(Node):
 
     def on_own_step(self, msg):
         self.last_own_wall = now_sec(self)
-        self.gate.on_own(stamp_ns(msg.header.stamp), msg)
+        t_ns = stamp_ns(msg.header.stamp)
+        if t_ns == self.answered_ns:
+            # the sim resends the odometry of a step it has no answer of: the answer went
+            # out before this writer matched the sim's reader (volatile), so send it again
+            self.counts['repeated_answers'] += 1
+            self.pub_cmd.publish(self.cmd)
+        self.gate.on_own(t_ns, msg)
         self.run_steps()
 
     def run_steps(self):
@@ -168,6 +177,7 @@ class AgentNode(Node):
                            (float(self.agent.cfg.gamma0[0]), float(self.agent.cfg.gamma0[1])))
                 msgs.append(Message(odom.t, odom.x, odom.y, odom.theta, v, beta))
             tg, rd = got['target'][-1], got['radius'][-1]
+            self.answered_ns = t_ns
             self.compute(k, own, msgs[0], msgs[1], tg, rd)
 
     def check_parked(self):
@@ -248,7 +258,7 @@ class AgentNode(Node):
 
     def watchdog(self):
         """Own odometry silent for own_timeout (node clock): command a stop, say so once."""
-        if own_watchdog(self, self.cmd):
+        if own_watchdog(self, self.stop_cmd):
             self.counts['watchdog_stops'] += 1
 
     def compute(self, k, own, ahead, behind, tg, rd, note=''):

@@ -231,7 +231,7 @@ def write_params(scn, out):
 
 
 def node_specs(scn, summary_file=None, sim_overrides=(), extra_subscribers=0, group_buffers=0,
-               lockstep=True, compose=0, observers=()):
+               lockstep=True, compose=0, observers=(), executor='events'):
     """
     Every node of a convoy scenario, each in its own process (or composed).
 
@@ -270,5 +270,5 @@ def node_specs(scn, summary_file=None, sim_overrides=(), extra_subscribers=0, gr
     specs = [NodeSpec('sim', 'sim', '', parameters=sim_params + tuple(sim_overrides),
                       sim_time=False)] + specs
     if compose > 0:
-        specs = composed(specs, compose, STATION)
+        specs = composed(specs, compose, STATION, executor)
     return specs

@@ -164,7 +164,7 @@ def order(scn):
 
 
 def node_specs(scn, summary_file=None, sim_overrides=(), extra_subscribers=0,
-               group_buffers=0, lockstep=True, compose=0, observers=()):
+               group_buffers=0, lockstep=True, compose=0, observers=(), executor='events'):
     """
     Every node of the scenario, each to run in its own process.
 
@@ -174,7 +174,8 @@ def node_specs(scn, summary_file=None, sim_overrides=(), extra_subscribers=0,
     link in large formations.  With ``compose = n > 0`` the nodes run
     together the way a component container runs them (``merlin compose``):
     sim, leader and monitor in one process, the followers and delay buffers
-    in ``n`` more.
+    in ``n`` more, each process with one ``executor`` (``merlin compose
+    --executor``).
 
     The same list feeds the ``scenario`` runner and the launch file.  The
     simulator is told how many subscribers each ``odom`` topic will have
@@ -232,7 +233,7 @@ def node_specs(scn, summary_file=None, sim_overrides=(), extra_subscribers=0,
                    sim_time=False)
     specs = [sim] + specs
     if compose > 0:
-        specs = composed(specs, compose, ('sim', 'leader', 'monitor'))
+        specs = composed(specs, compose, ('sim', 'leader', 'monitor'), executor)
     return specs
 
 

@@ -8,7 +8,7 @@ ROOT = Path(__file__).resolve().parent.parent
 
 
 def imports(package):
-    """``{module file: {imported top-level names}}`` of every module of ``package``."""
+    """Return ``{module file: {imported names}}`` of every module of ``package``."""
     out = {}
     for f in sorted((ROOT / package).rglob('*.py')):
         names = set()
@@ -35,7 +35,8 @@ def test_dependencies_point_down(package, forbidden):
 def test_pure_library_modules_never_import_rclpy():
     pure = ['merlin/sim/model.py', 'merlin/sim/lockstep.py', 'merlin/sim/params.py',
             'merlin/sim/scenario.py', 'merlin_convoy/agent.py', 'merlin_convoy/sim.py',
-            'merlin_convoy/scenario.py', 'merlin_convoy/params.py', 'merlin_convoy/decentralized.py',
+            'merlin_convoy/scenario.py', 'merlin_convoy/params.py',
+            'merlin_convoy/decentralized.py',
             'merlin_convoy/centralized.py', 'merlin_convoy/scenario_plugin.py',
             'merlin_formation/scenario_plugin.py', 'merlin_formation/scenario.py']
     found = imports('merlin') | imports('merlin_convoy') | imports('merlin_formation')

@@ -248,6 +248,7 @@ class NodeSpec:
     nodes: int = 1                       # nodes in the process (delay_buffer --link ...)
     label: str = ''                      # log name, when namespace + name do not tell
     sim_time: bool = True                # run on /clock (use_sim_time)
+    executor: str = ''                   # compose: --executor (merlin.compose.EXECUTORS)
 
     def ros_args(self, params_file, use_sim_time=True):
         """
@@ -257,7 +258,7 @@ class NodeSpec:
         arguments are ``--node EXECUTABLE ARGS...`` for each of them.
         """
         if self.executable == 'compose':
-            return [
+            return (['--executor', self.executor] if self.executor else []) + [
                 a for spec in self.arguments
                 for a in ['--node', spec.executable] + spec.ros_args(params_file, use_sim_time)]
         use_sim_time = use_sim_time and self.sim_time and self.executable != 'sim'
@@ -285,13 +286,14 @@ def _param_text(v):
     return repr(v)
 
 
-def composed(specs, n, station=STATION):
+def composed(specs, n, station=STATION, executor=''):
     """
     Group the specs into ``merlin compose`` processes: the station, then ``n`` for the rest.
 
     ``station`` names the executables of the ground station (the sim, the
     leader or target, the monitor).  The nodes of one namespace (a link's
-    delay buffer and follower, say) stay in the same process.
+    delay buffer and follower, say) stay in the same process.  Each process
+    spins its nodes with ``executor`` (``''``: compose's default).
 
     """
     station = [s for s in specs if s.executable in station]
@@ -301,7 +303,7 @@ def composed(specs, n, station=STATION):
         by_ns.setdefault(s.namespace, []).append(s)
     groups = [station] + [[s for ns in list(by_ns)[i::n] for s in by_ns[ns]] for i in range(n)]
     return [NodeSpec('compose', 'compose', '', arguments=tuple(g), nodes=len(g),
-                     label=f'compose{i}') for i, g in enumerate(groups) if g]
+                     label=f'compose{i}', executor=executor) for i, g in enumerate(groups) if g]
 
 
 def write_summary(path, summary):
