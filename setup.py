@@ -43,6 +43,7 @@ EXECUTABLES = {
     'hil': 'merlin_bridge.hil:main',  # follower through bridge + emulator vs the offline sim
     # merlin_convoy (Ch. 4 readiness)
     'readiness': 'merlin_convoy.readiness_cli:main',
+    'camera': 'merlin_formation.camera_node:main',  # simulated camera: relative pose (3.7.3)
 }
 
 #: ``setup.py install`` / ``setup.py develop`` run directly (colcon, bloom): the

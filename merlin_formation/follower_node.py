@@ -41,6 +41,14 @@ lockstep run:
 
 ``frame_prefix`` (default: the namespace, ``merlin2/``) makes the frame ids
 unique; the command is stamped in ``<prefix>/base_link``.
+
+With ``source: relative`` (Sec. 3.7.3, no communication) the follower reads
+no leader odometry: it subscribes ``target/pose``
+(``geometry_msgs/PoseWithCovarianceStamped``, the target's pose in the own
+base frame, stamped at capture time; a ``camera`` node publishes it) and
+runs :class:`merlin_formation.relative.RelativeTracker` (rules 1-4 on the
+capture stamps, the documented target speed estimator, stop with status
+``target_lost`` when the newest frame holds no target).
 """
 import math
 import time
@@ -53,6 +61,7 @@ from merlin.ros_util import (declare_table, DiagReport, fill_cmd, lockstep_qos, 
                              now_sec, odom_to_state, run, set_result, StartupError, updated)
 from merlin_formation import params as P
 from merlin_formation.control import Follower
+from merlin_formation.relative import REASON_TEXT, RelativeTracker, TARGET_LOST
 from merlin_formation.monitoring import (desired_position, Every, frame_prefix, VALUE_NAMES,
                                          values_vector)
 from nav_msgs.msg import Odometry
@@ -61,7 +70,7 @@ from rclpy.node import Node
 
 WHY = {'no_own_state': 'no own odometry yet', 'no_leader': 'no leader data yet',
        'stale': 'leader data too old', 'no_history': 'own state at the leader stamp not stored',
-       'too_close': 'closer to the leader than rho_min'}
+       'too_close': 'closer to the leader than rho_min', TARGET_LOST: 'target lost'}
 
 
 def configure(values):
@@ -73,6 +82,7 @@ def configure(values):
     """
     cfg = P.follower_config(values)
     errors, warnings, _ = P.gain_errors(cfg)
+    errors += P.source_errors(cfg, P.relative_config(values))
     if errors:
         raise ValueError('; '.join(errors))
     return cfg, warnings
@@ -95,6 +105,21 @@ class FollowerNode(Node):
             f'd_alpha {cfg.gains.d_alpha}, {P.certified_text(cfg)}')
         self.own_timeout = values['own_timeout']
         self.follower = Follower(cfg)
+        self.relative = P.relative_config(values)
+        # law: the follower itself, or the follower fed by camera frames (source: relative)
+        self.law = (self.follower if self.relative is None
+                    else RelativeTracker(self.follower, self.relative))
+        if self.relative is not None:
+            from geometry_msgs.msg import PoseWithCovarianceStamped
+            from merlin_formation.camera_node import frame_from_msg
+            lead_type, lead_topic = PoseWithCovarianceStamped, 'target/pose'
+            self.feed = lambda m: self.law.on_frame(frame_from_msg(m))
+            self.get_logger().info('source relative: target pose on '
+                                   f"{self.resolve_topic_name('target/pose')}, speed estimated "
+                                   f'over {self.relative.speed_window} s')
+        else:
+            lead_type, lead_topic = Odometry, 'leader/odom'
+            self.feed = lambda m: self.follower.on_leader(odom_to_state(m))
         self.last_status = None
         self.last_own_wall = None
         self.watchdog_stopped = False
@@ -108,11 +133,11 @@ class FollowerNode(Node):
             acked = values['leader_acked']
             self.leader_in = AckedInput('leader') if acked else DirectInput('leader')
             self.gate = StepGate([self.leader_in])
-            self.create_subscription(Odometry, 'leader/odom', self.on_leader_step,
+            self.create_subscription(lead_type, lead_topic, self.on_leader_step,
                                      lockstep_qos() if acked else 50)
             if acked:
                 self.create_subscription(PointStamped,
-                                         self.resolve_topic_name('leader/odom') + ACK_SUFFIX,
+                                         self.resolve_topic_name(lead_topic) + ACK_SUFFIX,
                                          self.on_ack, lockstep_qos())
             self.create_subscription(Odometry, 'odom', self.on_own_step, 50)
             self.parked_since = (None, 0.0)
@@ -121,15 +146,15 @@ class FollowerNode(Node):
             self.get_logger().info('lockstep controller; leader data '
                                    + ('acked by its source' if acked else 'direct'))
         else:
-            self.create_subscription(Odometry, 'leader/odom', self.on_leader, 50)
+            self.create_subscription(lead_type, lead_topic, self.on_leader, 50)
             self.create_subscription(Odometry, 'odom', self.on_own, 50)
         self.add_on_set_parameters_callback(self.on_set)
         self.create_timer(max(self.own_timeout / 2.0, 0.05), self.watchdog)
 
     def on_set(self, changes):
-        if any(c.name in ('lockstep', 'leader_acked') for c in changes):
-            return set_result('lockstep and leader_acked are fixed at start; restart the '
-                              'follower to change them')
+        if any(c.name in ('lockstep', 'leader_acked', 'source') for c in changes):
+            return set_result('lockstep, leader_acked and source are fixed at start; restart '
+                              'the follower to change them')
         try:
             cfg, warnings = configure(updated(self, P.FOLLOWER, changes))
         except ValueError as exc:
@@ -137,6 +162,8 @@ class FollowerNode(Node):
         for w in warnings:
             self.get_logger().warning(f'gains stable but oscillatory: {w}')
         self.follower.cfg = cfg
+        if self.relative is not None:
+            self.relative = self.law.cfg = P.relative_config(updated(self, P.FOLLOWER, changes))
         for c in changes:
             if c.name == 'own_timeout':
                 self.own_timeout = c.value
@@ -151,13 +178,13 @@ class FollowerNode(Node):
         return set_result(None)
 
     def on_leader(self, msg):
-        self.follower.on_leader(odom_to_state(msg))
+        self.feed(msg)
 
     def on_own(self, msg):
         self.last_own_wall = now_sec(self)
         self.watchdog_stopped = False
-        self.follower.on_own(odom_to_state(msg))
-        self.answer(self.follower.command(), msg.header.stamp)
+        self.law.on_own(odom_to_state(msg))
+        self.answer(self.law.command(), msg.header.stamp)
 
     def answer(self, cmd, stamp):
         """Publish the command stamped like the own odometry it answers, and the report."""
@@ -187,9 +214,9 @@ class FollowerNode(Node):
     def run_steps(self):
         for _, own, inputs in self.gate.ready_steps():
             for m in inputs['leader']:
-                self.follower.on_leader(odom_to_state(m))
-            self.follower.on_own(odom_to_state(own))
-            self.answer(self.follower.command(), own.header.stamp)
+                self.feed(m)
+            self.law.on_own(odom_to_state(own))
+            self.answer(self.law.command(), own.header.stamp)
 
     def check_parked(self):
         """Say once per step what a step parked for over a second (wall) waits for."""
@@ -224,8 +251,14 @@ class FollowerNode(Node):
                     self.get_logger().info(f'tracking resumed (delay {cmd.delay:.2f} s)')
             elif cmd.status == 'stale':
                 self.get_logger().warning(
-                    f'leader data {cmd.delay:.2f} s old > leader_timeout {cfg.leader_timeout} s: '
+                    f'{"newest camera frame" if self.relative else "leader data"} '
+                    f'{cmd.delay:.2f} s old > leader_timeout {cfg.leader_timeout} s: '
                     'stopping the robot until fresh data arrives')
+            elif cmd.status == TARGET_LOST:
+                self.get_logger().warning(
+                    f'stopped: target lost: {REASON_TEXT.get(self.law.lost, self.law.lost)} '
+                    f'(frame captured at t = {self.law.newest_t:.2f} s); resuming when it is '
+                    'seen again')
             else:
                 self.get_logger().warning(f'stopped: {WHY[cmd.status]}')
             self.last_status = cmd.status
@@ -243,7 +276,11 @@ class FollowerNode(Node):
             values['own_duplicates'] = self.gate.own_duplicates
             if isinstance(self.leader_in, DirectInput):
                 values['leader_duplicates'] = self.leader_in.duplicates
+        if self.relative is not None:
+            values['target_lost_reason'] = self.law.lost or 'none'
         text = 'tracking' if cmd.status == 'ok' else 'stopped: ' + WHY[cmd.status]
+        if cmd.status == TARGET_LOST:
+            text += ': ' + REASON_TEXT.get(self.law.lost, self.law.lost)
         self.pub_form.publish(self.diag.update(cmd.t, level, text, values))
         now = time.monotonic()
         if now >= self.next_output:

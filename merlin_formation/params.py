@@ -11,10 +11,12 @@ from dataclasses import dataclass
 import math
 from typing import Any, Optional, Tuple
 
+from merlin_formation.camera import CameraConfig
 from merlin_formation.control import FollowerConfig, Gains, MODES
 from merlin_formation.delay import DelayConfig
 from merlin_formation.model import Limits
 from merlin_formation.paths import LeaderPath, PATHS
+from merlin_formation.relative import RelativeConfig
 
 
 @dataclass(frozen=True)
@@ -60,6 +62,8 @@ MONITORING = (
           '(only where tf2_msgs is importable); 0 = every step', 's', 0.0, 3600.0),
 )
 
+SOURCES = ('leader', 'relative')
+_R = RelativeConfig()
 _F = FollowerConfig(rho_d=2.0, alpha_d=0.0, gains=Gains(0.6767, 0.6767, -0.1353, -0.1353))
 FOLLOWER = LIMITS + (
     Param('rho_d', _F.rho_d, 'desired separation rho_d', 'm', 0.0, 100.0),
@@ -81,8 +85,17 @@ FOLLOWER = LIMITS + (
           's', 0.0, 60.0),
 ) + LOCKSTEP + (
     Param('leader_acked', False, 'lockstep: the leader data comes from a source that acks each '
-          'step (a delay buffer); false = the leader odometry itself, stamped like the step'),
-) + MONITORING
+          'step (a delay buffer, a camera); false = the leader odometry itself, stamped like '
+          'the step'),
+) + MONITORING + (
+    Param('source', 'leader', "leader input: 'leader' = the leader's odometry on leader/odom; "
+          "'relative' = the target's pose in the own base frame on target/pose "
+          '(PoseWithCovarianceStamped, stamped at capture time, e.g. a camera; Sec. 3.7.3)',
+          choices=SOURCES),
+    Param('speed_window', _R.speed_window, 'source relative: baseline of the target speed '
+          'estimator (arc through the newest and the oldest target pose within it)', 's',
+          0.0, 10.0),
+)
 
 _D = DelayConfig()
 DELAY_BUFFER = (
@@ -95,6 +108,30 @@ DELAY_BUFFER = (
     Param('seed', _D.seed, 'random seed of the delay and loss draws', None, 0, 2 ** 31 - 1),
     Param('max_pending', _D.max_pending, 'messages held at most; more are dropped and counted',
           None, 1, 10 ** 7),
+) + LOCKSTEP
+
+_C = CameraConfig()
+CAMERA = (
+    Param('delay_min', _C.delay_min, 'smallest processing delay, capture to result (drawn per '
+          'frame)', 's', 0.0, 60.0),
+    Param('delay_max', _C.delay_max, 'largest processing delay (rounded up to N*ts, rule 1)',
+          's', 0.0, 60.0),
+    Param('ts', _C.ts, 'sampling period Ts of rule 1 (the frame period)', 's', 0.0, 10.0),
+    Param('noise_rho', _C.noise_rho, 'std of the range noise', 'm', 0.0, 10.0),
+    Param('noise_alpha', _C.noise_alpha, 'std of the bearing noise', 'rad', 0.0, 3.2),
+    Param('noise_yaw', _C.noise_yaw, 'std of the relative heading noise', 'rad', 0.0, 3.2),
+    Param('fov', _C.fov, 'whole horizontal field of view, centred on the heading', 'rad',
+          0.0, 2 * math.pi),
+    Param('range_min', _C.range_min, 'nearest range at which the target is seen', 'm',
+          0.0, 1000.0),
+    Param('range_max', _C.range_max, 'farthest range at which the target is seen', 'm',
+          0.0, 1000.0),
+    Param('dropout', _C.dropout, 'probability that a frame is lost (no message)', None,
+          0.0, 1.0),
+    Param('seed', _C.seed, 'seed of the one stream of dropouts, delays and noise', None,
+          0, 2 ** 31 - 1),
+    Param('frame_prefix', '', 'prefix of the base frame id <prefix>base_link of the poses; '
+          'empty = the namespace, "/" = none'),
 ) + LOCKSTEP
 
 _P = LeaderPath()
@@ -211,6 +248,58 @@ def delay_config(values):
     return _build(DELAY_BUFFER, values, lambda m: DelayConfig(
         float(m['delay_min']), float(m['delay_max']), float(m['hold_time']), float(m['ts']),
         float(m['loss']), int(m['seed']), int(m['max_pending'])))
+
+
+def camera_config(values):
+    """Return the validated :class:`CameraConfig` of parameter values (or ``ValueError``)."""
+    return _build(CAMERA, values, lambda m: CameraConfig(
+        float(m['delay_min']), float(m['delay_max']), float(m['ts']), float(m['noise_rho']),
+        float(m['noise_alpha']), float(m['noise_yaw']), float(m['fov']),
+        float(m['range_min']), float(m['range_max']), float(m['dropout']), int(m['seed'])))
+
+
+def relative_config(values):
+    """The :class:`RelativeConfig` of a follower with ``source: relative``, else ``None``."""
+    m = _merged(FOLLOWER, values)
+    errors = check_ranges(FOLLOWER, {k: m[k] for k in ('source', 'speed_window')})
+    if errors:
+        raise ValueError('; '.join(errors))
+    if m['source'] != 'relative':
+        return None
+    return RelativeConfig(float(m['speed_window']))
+
+
+def source_errors(cfg, relative, camera_delay=None):
+    """
+    Start-up checks of ``source: relative`` beyond :func:`gain_errors` (docs/modes.md).
+
+    ``relative`` is the follower's :class:`RelativeConfig` (``None``: source
+    leader, nothing to check); ``camera_delay`` the largest delay [s] of its
+    camera after rule 1's rounding, when known (``merlin scenario``).  A
+    relative pose gives the compensated outputs (3.10) directly, so ``p``
+    and ``pd`` are certified by (3.15)/(3.23) for ``delay_max``, which must
+    bound the worst capture-to-command delay; refused: ``delay_max = 0``
+    (a frame is at least one period old, rule 1), a camera whose worst delay
+    exceeds ``delay_max``, and mode ``uncompensated``, whose loop (3.9)
+    would compare the target placed at the capture time with the current own
+    pose, the inconsistency a relative pose does not have, and which no
+    region certifies.
+    """
+    if relative is None:
+        return []
+    errors = []
+    if cfg.mode == 'uncompensated':
+        errors.append("mode = 'uncompensated' with source = 'relative': a relative pose gives "
+                      'the compensated outputs (3.10) directly; use p, pd or predictor')
+    if not cfg.delay_max > 0.0:
+        errors.append(f'delay_max = {cfg.delay_max} s with source = relative: a camera frame '
+                      'is at least one period old (rule 1); set the worst capture-to-command '
+                      'delay')
+    if camera_delay is not None and camera_delay > cfg.delay_max + 1e-9:
+        errors.append(f"the camera's worst delay {camera_delay:g} s (delay_max rounded up to "
+                      f'N*ts, rule 1) exceeds the follower delay_max = {cfg.delay_max} s that '
+                      'its gains are certified for')
+    return errors
 
 
 def leader_path(values):

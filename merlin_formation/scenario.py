@@ -139,6 +139,8 @@ class Scenario:
     noise_seed: int = 0
     cmd_timeout: float = 0.5
     doc: dict = field(default_factory=dict, repr=False)
+    cameras: Dict[str, object] = field(default_factory=dict)    # follower -> CameraConfig
+    relative: Dict[str, object] = field(default_factory=dict)   # follower -> RelativeConfig
 
     def link_of(self, follower):
         return next(lk for lk in self.links if lk.follower == follower)
@@ -181,6 +183,8 @@ def load(name_or_path):
         path_cfg = P.leader_path(node_params(doc, f'/{leader}/leader'))
         links, followers = [], {}
         buffers = bool(meta.get('delay_buffers', True))
+        cam_names = [str(c) for c in (meta.get('cameras') or [])]
+        cameras, relative = {}, {}
         for text in meta.get('links') or []:
             lead, _, fol = str(text).partition('>')
             lead, fol = lead.strip(), fol.strip()
@@ -195,10 +199,18 @@ def load(name_or_path):
                          else None)
                 if delay is not None and delay.delay_max <= 0.0:
                     delay = None        # a zero-delay link is a direct link (no buffer)
+                if fol in cam_names or P.relative_config(node_params(doc, f'/{fol}/follower')):
+                    from merlin_formation.visual import camera_link
+                    cameras[fol], relative[fol] = camera_link(doc, fol, fol in cam_names,
+                                                              followers[fol], node_params, ts)
+                    delay = None        # the camera is the link: no delay buffer
             except ValueError as exc:
                 raise ScenarioError(f'{fname}: {fol}: {exc}') from None
             links.append(Link(lead, fol, delay))
         limits = P.limits_from(sim)
+        for c in cam_names:
+            if c not in followers:
+                raise ScenarioError(f"{fname}: {META}.cameras: '{c}' is not a follower of links")
         _check_tree(fname, leader, links)
         return Scenario(
             name=path.stem, path=path, description=str(meta.get('description', '')),
@@ -208,7 +220,7 @@ def load(name_or_path):
             links=links, followers=followers, limits=limits,
             noise=(float(sim.get('noise_xy', 0.0)), float(sim.get('noise_theta', 0.0))),
             noise_seed=int(sim.get('seed', 0)), cmd_timeout=float(sim.get('cmd_timeout', 0.5)),
-            doc=doc)
+            doc=doc, cameras=cameras, relative=relative)
     except ScenarioError:
         raise
     except (ValueError, TypeError) as exc:
@@ -217,11 +229,12 @@ def load(name_or_path):
 
 #: The parameters each node that a scenario starts declares (the tables of params.py).
 NODE_TABLES = {'follower': P.FOLLOWER, 'delay_buffer': P.DELAY_BUFFER, 'sim': P.SIM,
-               'leader': P.LEADER, 'monitor': P.MONITOR}
+               'leader': P.LEADER, 'monitor': P.MONITOR, 'camera': P.CAMERA}
 #: Declared by rcl itself on every node.
 RCL_PARAMS = ('use_sim_time',)
 #: The keys of the ``merlin_scenario`` entry.
-META_KEYS = ('description', 'duration', 'settle_time', 'leader', 'links', 'delay_buffers')
+META_KEYS = ('description', 'duration', 'settle_time', 'leader', 'links', 'delay_buffers',
+             'cameras')
 
 
 def _known(node, robots):
@@ -374,8 +387,12 @@ def node_specs(scn, summary_file=None, sim_overrides=(), extra_subscribers=0,
     for f in order(scn):
         lk = scn.link_of(f)
         expect[f] += 1                           # its follower node
-        expect[lk.leader] += 1                   # its delay buffer, or the follower itself
-        if lk.delay is not None:
+        expect[lk.leader] += 1                   # its delay buffer, camera, or the follower
+        if f in scn.cameras:
+            from merlin_formation.visual import camera_specs
+            expect[f] += 1                       # the camera watches its own robot too
+            specs += camera_specs(NodeSpec, f, lk.leader, step, lockstep)
+        elif lk.delay is not None:
             specs.append(NodeSpec('delay_buffer', 'delay_buffer', f'/{f}',
                                   remappings=(('input', f'/{lk.leader}/odom'),
                                               ('output', f'/{f}/leader/odom')),
