@@ -21,6 +21,7 @@ COMPOSABLE = {
     'sim': 'merlin_formation.sim_node',
     'leader': 'merlin_formation.leader_node',
     'monitor': 'merlin_formation.monitor_node',
+    'camera': 'merlin_formation.camera_node',
 }
 
 

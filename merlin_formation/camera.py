@@ -179,7 +179,7 @@ class Camera:
         return len(self._heap)
 
     def draws(self):
-        """The step's five draws, in the fixed order of the module docstring."""
+        """Draw the step's five numbers, in the fixed order of the module docstring."""
         r = self.rng
         return (r.random(), r.uniform(self.cfg.delay_min, self.cfg.delay_max),
                 r.gauss(0.0, 1.0), r.gauss(0.0, 1.0), r.gauss(0.0, 1.0))

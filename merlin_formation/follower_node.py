@@ -61,9 +61,9 @@ from merlin.ros_util import (declare_table, DiagReport, fill_cmd, lockstep_qos, 
                              now_sec, odom_to_state, run, set_result, StartupError, updated)
 from merlin_formation import params as P
 from merlin_formation.control import Follower
-from merlin_formation.relative import REASON_TEXT, RelativeTracker, TARGET_LOST
 from merlin_formation.monitoring import (desired_position, Every, frame_prefix, VALUE_NAMES,
                                          values_vector)
+from merlin_formation.relative import REASON_TEXT, RelativeTracker, TARGET_LOST
 from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node

@@ -139,7 +139,7 @@ class RelativeTracker:
         return self.follower.on_own(state)
 
     def command(self, now=None):
-        """The follower's command, or a stop with status ``target_lost``."""
+        """Return the follower's command, or a stop with status ``target_lost``."""
         if self.lost:
             f = self.follower
             f.counts['steps'] += 1

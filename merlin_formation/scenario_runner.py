@@ -316,6 +316,8 @@ def run_ros(scn, args, out):
     summary['recorded'] = rec.counts() if record else {}
     if record:
         summary['bag'] = str(out / 'bag')
+        from merlin_formation.visual import add_camera_estimates
+        add_camera_estimates(summary, scn, out / 'bag')     # camera links (Sec. 3.7.3)
         if not args.no_plot:
             from merlin_formation.plots import plot_formation
             from merlin_formation.record import formation_series, read_odometry
@@ -396,6 +398,9 @@ def main(args=None):
         print(json.dumps(summary))
     else:
         print(format_table(summary['followers'], summary['settle_time']))
+        if any('camera' in v for v in summary['followers'].values()):
+            from merlin_formation.visual import format_camera_table
+            print(format_camera_table(summary['followers']))
         if summary.get('real_time_factor'):
             print(f'real-time factor {summary["real_time_factor"]:.1f}x '
                   f'({summary["wall_time"]:.1f} s wall)')

@@ -47,7 +47,7 @@ def camera_link(doc, follower, listed, cfg, node_params, ts=None):
 
 
 def camera_specs(node_spec, follower, leader, step, lockstep):
-    """The ``camera`` and ``follower`` node specs of one camera link."""
+    """Return the ``camera`` and ``follower`` node specs of one camera link."""
     return [node_spec('camera', 'camera', f'/{follower}',
                       remappings=(('target/odom', f'/{leader}/odom'),),
                       parameters=step, sim_time=not lockstep),

@@ -243,6 +243,75 @@ def test_a_silent_controller_fails_the_run_naming_it_and_the_step(tmp_path):
     assert not [c for p, c in kids.items() if alive(p)]     # nothing left running
 
 
+def test_visual_tracking_with_cameras_equals_offline_at_every_step(tmp_path):
+    """Two camera nodes (lockstep sources) and two source: relative followers (Sec. 3.7.3)."""
+    from merlin_formation import scenario as S
+    from merlin_formation.offline import simulate
+    with Run(tmp_path, 'visual_tracking') as run:
+        run.wait()
+    got = assert_exact(run, 'visual_tracking')
+    scn = S.load('visual_tracking')
+    res = simulate(scn)
+    want = res.summary(scn)['followers']
+    try:
+        assert set(got['followers']) == {'merlin_p', 'merlin_pd'}
+        for f in ('merlin_p', 'merlin_pd'):
+            g, w = got['followers'][f]['camera'], want[f]['camera']
+            assert g['samples'] == w['samples'] > 300, (f, g['samples'], w['samples'])
+            for key in ('rho_mean', 'rho_std', 'alpha_mean', 'alpha_std'):
+                assert abs(g[key] - w[key]) <= EXACT, (f, key, g[key], w[key])
+            c = got['followers'][f]['counts']
+            assert c['frames_received'] == res.counts[f]['frames_received'] > 600, (f, c)
+            assert c['frames_dropped_old'] == res.counts[f]['frames_dropped_old'] > 0, (f, c)
+            log = (run.out / 'logs' / f'{f}_camera.log').read_text()
+            cam = {k: int(v) for k, v in re.findall(r'(\w+)=(\d+)', log.split('counts:')[1])}
+            # (not 'released': on the last input the node also releases what is due one
+            # step after the end, which the offline run never reaches)
+            for key in ('captured', 'detected', 'dropped', 'out_of_fov', 'out_of_range'):
+                assert cam[key] == res.counts[f][f'camera_{key}'], (f, key, cam)
+    except AssertionError as exc:
+        raise AssertionError(run.explain(f'camera run not exact: {exc}')) from None
+
+
+def lost_target_file(tmp_path):
+    """One camera follower behind a target on a tight circle, with a 40 deg field of view."""
+    import yaml
+    from merlin_formation import scenario as S
+    doc = yaml.safe_load(S.resolve('visual_tracking').read_text())
+    doc['merlin_scenario']['ros__parameters'].update(
+        links=['merlin1>merlin_pd'], cameras=['merlin_pd'], duration=40.0)
+    sim = doc['/**/sim']['ros__parameters']
+    sim['robots'] = ['merlin1', 'merlin_pd']
+    del sim['merlin_p'], doc['/merlin_p/follower'], doc['/merlin_p/camera']
+    doc['/**/leader']['ros__parameters'] = dict(path='circle', v=0.3, beta=0.5, t_start=2.0)
+    doc['/**/camera']['ros__parameters'].update(fov=0.6981317008, dropout=0.0)   # 40 deg
+    path = tmp_path / 'lost_target.yaml'
+    path.write_text(yaml.safe_dump(doc, sort_keys=False))
+    return path
+
+
+def test_a_target_leaving_the_field_of_view_stops_the_follower_and_it_resumes(tmp_path):
+    from merlin_formation import scenario as S
+    from merlin_formation.offline import simulate
+    path = lost_target_file(tmp_path)
+    res = simulate(S.load(path))
+    status = res.status['merlin_pd']
+    lost = [k for k, s in enumerate(status) if s == 'target_lost']
+    assert lost and 'ok' in status[lost[0]:], status        # lost, then resumed
+    with Run(tmp_path, str(path)) as run:
+        run.wait()
+    got = assert_exact(run, str(path))
+    log = (run.out / 'logs' / 'merlin_pd_follower.log').read_text()
+    try:
+        assert got['followers']['merlin_pd']['counts']['target_lost_steps'] == \
+            res.counts['merlin_pd']['target_lost_steps'] == len(lost), got['followers']
+        assert 'stopped: target lost: target out of the field of view' in log
+        assert 'tracking resumed' in log.split('target lost')[1]
+        assert 'no target at t = ' in (run.out / 'logs' / 'merlin_pd_camera.log').read_text()
+    except AssertionError as exc:
+        raise AssertionError(run.explain(f'target loss not reported: {exc}')) from None
+
+
 def test_drop_after_lets_a_run_go_on_without_a_silent_robot_and_logs_it(tmp_path):
     import yaml
     from merlin_formation import scenario as S
