@@ -1,0 +1,44 @@
+"""
+The ``camera`` node and a ``source: relative`` follower refuse what cannot be certified.
+
+Each bad start-up value gives one line naming the value and the bound, and
+exit code 2 (as every merlin node, test/test_startup_errors.py).
+"""
+import subprocess
+
+import pytest
+
+rclpy = pytest.importorskip('rclpy')
+
+from rosutil import merlin_cmd  # noqa: E402
+
+pytestmark = pytest.mark.ros
+
+
+def _refused(*argv):
+    out = subprocess.run(merlin_cmd(*argv), capture_output=True, text=True, timeout=60,
+                         stdin=subprocess.DEVNULL)
+    assert out.returncode == 2, out.stdout + out.stderr
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and 'Traceback' not in out.stderr, out.stderr
+    return lines[0]
+
+
+@pytest.mark.parametrize('argv, words', [
+    (('camera', '--ros-args', '-p', 'dropout:=1.0'), ['/camera: dropout = 1.0 must lie in [0, 1)']),
+    (('camera', '--ros-args', '-p', 'delay_min:=0.7'),
+     ['delay_max = 0.6 s must be >= delay_min = 0.7 s']),
+    (('camera', '--ros-args', '-p', 'range_max:=0.2'),
+     ['range_max = 0.2 m must be > range_min = 0.3 m']),
+    (('follower', '--ros-args', '-p', 'source:=relative', '-p', 'mode:=uncompensated'),
+     ["mode = 'uncompensated' with source = 'relative'"]),
+    (('follower', '--ros-args', '-p', 'source:=relative', '-p', 'delay_max:=0.0'),
+     ['delay_max = 0.0 s with source = relative']),
+    (('follower', '--ros-args', '-p', 'source:=camera'),
+     ["source = 'camera' is not one of leader, relative"]),
+])
+def test_bad_start_up_values_are_refused_in_one_line(argv, words):
+    line = _refused(*argv)
+    assert line.startswith('[merlin] refused to start'), line
+    for w in words:
+        assert w in line, line
