@@ -11,7 +11,9 @@ result ``merlin scenario visual_tracking`` reproduces over DDS) and prints:
    pair is 1, 2), with the ratio;
 3. the same run without noise and dropouts, and with camera delays of
    0.8-1.0 s (``delay_max`` of the followers 1.0 s), to show where P's
-   oscillation is and is not visible.  Nothing else is changed.
+   oscillation is and is not visible; and with ``merlin_pd`` in mode
+   ``predictor`` (its PD columns are then the predictor's).  Nothing else
+   is changed.
 
     .venv/bin/python bench/bench_visual.py [--seeds N]
 """
@@ -72,10 +74,13 @@ def main():
         for f, seed in zip(('merlin_p', 'merlin_pd'), seeds):
             doc[f'/{f}/camera']['ros__parameters']['seed'] = seed
         print(row(f'stated noise, seeds {seeds[0]}/{seeds[1]}', run(doc)[1]))
-    print(row('no noise, no dropouts', run(base, dict(noise_rho=0.0, noise_alpha=0.0,
-                                                      noise_yaw=0.0, dropout=0.0))[1]))
+    clean = {'noise_rho': 0.0, 'noise_alpha': 0.0, 'noise_yaw': 0.0, 'dropout': 0.0}
+    print(row('no noise, no dropouts', run(base, clean)[1]))
     print(row('stated noise, delay 0.8-1.0 s', run(
-        base, dict(delay_min=0.8, delay_max=1.0), dict(delay_max=1.0, leader_timeout=2.0))[1]))
+        base, {'delay_min': 0.8, 'delay_max': 1.0}, {'delay_max': 1.0, 'leader_timeout': 2.0})[1]))
+    d = yaml.safe_load(yaml.safe_dump(base))
+    d['/merlin_pd/follower']['ros__parameters']['mode'] = 'predictor'
+    print(row('stated noise, merlin_pd in mode predictor (k = 1.5)', run(d)[1]))
     return 0
 
 

@@ -259,7 +259,7 @@ def camera_config(values):
 
 
 def relative_config(values):
-    """Return the :class:`RelativeConfig` of a follower with ``source: relative``, else ``None``."""
+    """Return the :class:`RelativeConfig` of a ``source: relative`` follower, else ``None``."""
     m = _merged(FOLLOWER, values)
     errors = check_ranges(FOLLOWER, {k: m[k] for k in ('source', 'speed_window')})
     if errors:

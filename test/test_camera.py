@@ -34,7 +34,7 @@ def cam(**kw):
 
 
 def pose_at(rho, alpha, phi_rel=0.0):
-    """A follower at the origin heading 0 and a target at ``(rho, alpha)``, heading ``phi_rel``."""
+    """Place a follower at the origin, heading 0, and a target at ``(rho, alpha)``, ``phi_rel``."""
     return (State(0.0, rho * math.cos(alpha), rho * math.sin(alpha), phi_rel),
             State(0.0, 0.0, 0.0, 0.0))
 
@@ -143,9 +143,9 @@ def test_covariance_from_polar_noise():
 
 # -- the follower with source: relative ------------------------------------------
 def tracker(mode='pd', window=1.0, **kw):
-    cfg = P.follower_config(dict(dict(rho_d=1.5, alpha_d=0.0, mode=mode, k_rho=1.5,
-                                      k_alpha=1.5, d_rho=-0.135, d_alpha=-0.135,
-                                      delay_max=0.6, wheelbase=0.5), **kw))
+    cfg = P.follower_config({'rho_d': 1.5, 'alpha_d': 0.0, 'mode': mode, 'k_rho': 1.5,
+                             'k_alpha': 1.5, 'd_rho': -0.135, 'd_alpha': -0.135,
+                             'delay_max': 0.6, 'wheelbase': 0.5, **kw})
     return RelativeTracker(Follower(cfg), RelativeConfig(window))
 
 
@@ -237,13 +237,13 @@ def test_a_missing_frame_stream_goes_stale():
 
 # -- refusals -------------------------------------------------------------------
 @pytest.mark.parametrize('kw, words', [
-    (dict(delay_min=0.0), ['delay_min = 0.0 s', '> 0']),
-    (dict(delay_min=0.5, delay_max=0.4), ['delay_max = 0.4 s', 'delay_min = 0.5 s']),
-    (dict(fov=0.0), ['fov = 0.0 rad', '(0, 2 pi]']),
-    (dict(range_min=2.0, range_max=2.0), ['range_max = 2.0 m', 'range_min = 2.0 m']),
-    (dict(dropout=1.0), ['dropout = 1.0', '[0, 1)']),
-    (dict(noise_rho=-0.1), ['noise_rho = -0.1', '>= 0']),
-    (dict(ts=0.0), ['ts = 0.0 s', '> 0']),
+    ({'delay_min': 0.0}, ['delay_min = 0.0 s', '> 0']),
+    ({'delay_min': 0.5, 'delay_max': 0.4}, ['delay_max = 0.4 s', 'delay_min = 0.5 s']),
+    ({'fov': 0.0}, ['fov = 0.0 rad', '(0, 2 pi]']),
+    ({'range_min': 2.0, 'range_max': 2.0}, ['range_max = 2.0 m', 'range_min = 2.0 m']),
+    ({'dropout': 1.0}, ['dropout = 1.0', '[0, 1)']),
+    ({'noise_rho': -0.1}, ['noise_rho = -0.1', '>= 0']),
+    ({'ts': 0.0}, ['ts = 0.0 s', '> 0']),
 ])
 def test_bad_camera_parameters_are_refused_naming_value_and_bound(kw, words):
     with pytest.raises(ValueError) as exc:
@@ -259,8 +259,8 @@ def test_camera_parameter_table_refuses_out_of_range_values():
 
 
 def _cfg(**kw):
-    return P.follower_config(dict(dict(rho_d=1.5, k_rho=1.5, k_alpha=1.5, d_rho=-0.135,
-                                       d_alpha=-0.135, delay_max=0.6), **kw))
+    return P.follower_config({'rho_d': 1.5, 'k_rho': 1.5, 'k_alpha': 1.5, 'd_rho': -0.135,
+                              'd_alpha': -0.135, 'delay_max': 0.6, **kw})
 
 
 def test_source_relative_start_up_checks():

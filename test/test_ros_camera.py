@@ -25,7 +25,8 @@ def _refused(*argv):
 
 
 @pytest.mark.parametrize('argv, words', [
-    (('camera', '--ros-args', '-p', 'dropout:=1.0'), ['/camera: dropout = 1.0 must lie in [0, 1)']),
+    (('camera', '--ros-args', '-p', 'dropout:=1.0'),
+     ['/camera: dropout = 1.0 must lie in [0, 1)']),
     (('camera', '--ros-args', '-p', 'delay_min:=0.7'),
      ['delay_max = 0.6 s must be >= delay_min = 0.7 s']),
     (('camera', '--ros-args', '-p', 'range_max:=0.2'),

@@ -283,7 +283,8 @@ def lost_target_file(tmp_path):
     sim = doc['/**/sim']['ros__parameters']
     sim['robots'] = ['merlin1', 'merlin_pd']
     del sim['merlin_p'], doc['/merlin_p/follower'], doc['/merlin_p/camera']
-    doc['/**/leader']['ros__parameters'] = dict(path='circle', v=0.3, beta=0.5, t_start=2.0)
+    doc['/**/leader']['ros__parameters'] = {
+        'path': 'circle', 'v': 0.3, 'beta': 0.5, 't_start': 2.0}
     doc['/**/camera']['ros__parameters'].update(fov=0.6981317008, dropout=0.0)   # 40 deg
     path = tmp_path / 'lost_target.yaml'
     path.write_text(yaml.safe_dump(doc, sort_keys=False))

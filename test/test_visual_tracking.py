@@ -108,7 +108,8 @@ def test_a_target_out_of_view_stops_the_follower_and_it_resumes(tmp_path):
     sim = d['/**/sim']['ros__parameters']
     sim['robots'] = ['merlin1', 'merlin_pd']
     del sim['merlin_p'], d['/merlin_p/follower'], d['/merlin_p/camera']
-    d['/**/leader']['ros__parameters'] = dict(path='circle', v=0.3, beta=0.5, t_start=2.0)
+    d['/**/leader']['ros__parameters'] = {
+        'path': 'circle', 'v': 0.3, 'beta': 0.5, 't_start': 2.0}
     d['/**/camera']['ros__parameters'].update(fov=math.radians(40.0), dropout=0.0)
     scn = S.load(write(tmp_path, d))
     res = offline.simulate(scn)
