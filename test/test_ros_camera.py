@@ -2,7 +2,8 @@
 The ``camera`` node and a ``source: relative`` follower refuse what cannot be certified.
 
 Each bad start-up value gives one line naming the value and the bound, and
-exit code 2 (as every merlin node, test/test_startup_errors.py).
+exit code 2 (as every merlin node, test/test_startup_errors.py); live
+changes go through the same checks, and ``source`` is fixed at start.
 """
 import subprocess
 
@@ -10,7 +11,7 @@ import pytest
 
 rclpy = pytest.importorskip('rclpy')
 
-from rosutil import merlin_cmd  # noqa: E402
+from rosutil import merlin_cmd, spin_until  # noqa: E402
 
 pytestmark = pytest.mark.ros
 
@@ -43,3 +44,30 @@ def test_bad_start_up_values_are_refused_in_one_line(argv, words):
     assert line.startswith('[merlin] refused to start'), line
     for w in words:
         assert w in line, line
+
+
+def test_live_changes_of_a_relative_follower_are_checked_the_same_way(node_process, ros_node):
+    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+    from rcl_interfaces.srv import SetParameters
+
+    node_process('follower', '--ros-args', '-r', '__ns:=/cam', '-p', 'source:=relative',
+                 '-p', 'delay_max:=0.6')
+    n = ros_node
+    cli = n.create_client(SetParameters, '/cam/follower/set_parameters')
+    spin_until(n, cli.service_is_ready)
+
+    def set_param(name, value):
+        v = (ParameterValue(type=ParameterType.PARAMETER_STRING, string_value=value)
+             if isinstance(value, str) else
+             ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=value))
+        fut = cli.call_async(SetParameters.Request(parameters=[Parameter(name=name, value=v)]))
+        spin_until(n, fut.done)
+        return fut.result().results[0]
+
+    r = set_param('source', 'leader')
+    assert not r.successful and 'source are fixed at start' in r.reason, r.reason
+    r = set_param('mode', 'uncompensated')
+    assert not r.successful and "with source = 'relative'" in r.reason, r.reason
+    r = set_param('delay_max', 0.0)
+    assert not r.successful and 'delay_max = 0.0 s with source = relative' in r.reason, r.reason
+    assert set_param('speed_window', 2.0).successful
