@@ -11,7 +11,8 @@ result ``merlin scenario visual_tracking`` reproduces over DDS) and prints:
    pair is 1, 2), with the ratio;
 3. the same run without noise and dropouts, and with camera delays of
    0.8-1.0 s (``delay_max`` of the followers 1.0 s), to show where P's
-   oscillation is and is not visible; and with ``merlin_pd`` in mode
+   oscillation is and is not visible; with the target speed from the
+   camera's noise-free ``target/twist``; and with ``merlin_pd`` in mode
    ``predictor`` (its PD columns are then the predictor's).  Nothing else
    is changed.
 
@@ -78,6 +79,8 @@ def main():
     print(row('no noise, no dropouts', run(base, clean)[1]))
     print(row('stated noise, delay 0.8-1.0 s', run(
         base, {'delay_min': 0.8, 'delay_max': 1.0}, {'delay_max': 1.0, 'leader_timeout': 2.0})[1]))
+    print(row('stated noise, target speed from target/twist (noise-free)', run(
+        base, {'publish_twist': True}, {'target_speed': 'topic'})[1]))
     d = yaml.safe_load(yaml.safe_dump(base))
     d['/merlin_pd/follower']['ros__parameters']['mode'] = 'predictor'
     print(row('stated noise, merlin_pd in mode predictor (k = 1.5)', run(d)[1]))

@@ -113,7 +113,9 @@ class Frame(NamedTuple):
 
     ``x, y`` [m] and ``yaw`` [rad] are the target's pose in the follower's
     base frame (rear-axle mid-point, x forward); ``cov`` is the 3x3
-    covariance of ``(x, y, yaw)`` as a row-major 9-tuple.  A frame without
+    covariance of ``(x, y, yaw)`` as a row-major 9-tuple; ``v``, ``omega``
+    the target's own odometry twist at ``t_c`` (no noise: what the node
+    publishes on ``target/twist`` with ``publish_twist``).  A frame without
     the target has ``reason`` in :data:`NO_TARGET_REASONS` and NaN pose.
     """
 
@@ -124,6 +126,8 @@ class Frame(NamedTuple):
     y: float = math.nan           # [m]
     yaw: float = math.nan         # [rad] theta_L - theta_F
     cov: Tuple[float, ...] = (math.nan,) * 9
+    v: float = math.nan           # the target's odometry speed at t_c [m/s] (target/twist)
+    omega: float = math.nan       # and yaw rate [rad/s]
 
     @property
     def detected(self):
@@ -209,7 +213,8 @@ class Camera:
             yaw_m = wrap(target.theta - follower.theta + cfg.noise_yaw * n_yaw)   # [rad]
             frame = Frame(t, release, '', rho_m * math.cos(alpha_m), rho_m * math.sin(alpha_m),
                           yaw_m, polar_covariance(rho_m, alpha_m, cfg.noise_rho,
-                                                  cfg.noise_alpha, cfg.noise_yaw))
+                                                  cfg.noise_alpha, cfg.noise_yaw),
+                          target.v, target.omega)
         self._n += 1
         heapq.heappush(self._heap, (release, self._n, frame))
         return frame

@@ -98,6 +98,13 @@ class CameraNode(Node):
         self.msg = PoseWithCovarianceStamped()
         self.pub = self.create_publisher(PoseWithCovarianceStamped, 'target/pose',
                                          lockstep_qos() if self.lockstep else 50)
+        self.twist_pub = None
+        if values['publish_twist']:
+            from geometry_msgs.msg import TwistStamped
+            self.twist = TwistStamped()
+            self.twists = 0
+            self.twist_pub = self.create_publisher(TwistStamped, 'target/twist',
+                                                   lockstep_qos() if self.lockstep else 50)
         self.create_subscription(Odometry, 'target/odom', lambda m: self.on_input('target', m),
                                  50)
         self.create_subscription(Odometry, 'odom', lambda m: self.on_input('own', m), 50)
@@ -108,6 +115,10 @@ class CameraNode(Node):
             self.ack.header.frame_id = self.get_fully_qualified_name()
             self.ack_pub = self.create_publisher(
                 PointStamped, self.resolve_topic_name('target/pose') + ACK_SUFFIX, lockstep_qos())
+            if self.twist_pub is not None:
+                self.twist_ack_pub = self.create_publisher(
+                    PointStamped, self.resolve_topic_name('target/twist') + ACK_SUFFIX,
+                    lockstep_qos())
             self.send_ack(step_ns(0, cfg.ts))       # step 0: nothing can be due yet
         else:
             self.create_timer(cfg.ts / 2.0, self.release)
@@ -162,6 +173,13 @@ class CameraNode(Node):
     def release(self, now=None):
         now = max(now_sec(self), self.newest_in) if now is None else now
         for frame in self.camera.pop_due(now):
+            if self.twist_pub is not None and frame.detected:
+                sec_to_stamp(frame.t, self.twist.header.stamp)
+                self.twist.header.frame_id = self.base_frame
+                self.twist.twist.linear.x = float(frame.v)
+                self.twist.twist.angular.z = float(frame.omega)
+                self.twist_pub.publish(self.twist)
+                self.twists += 1
             self.pub.publish(frame_to_msg(frame, self.msg, self.base_frame))
 
     def send_ack(self, t_ns):
@@ -171,6 +189,9 @@ class CameraNode(Node):
         self.ack.point.y = float(self.newest_in)
         self.ack.point.z = float(c['dropped'])
         self.ack_pub.publish(self.ack)
+        if self.twist_pub is not None:
+            self.ack.point.x = float(self.twists)
+            self.twist_ack_pub.publish(self.ack)
 
     def report(self):
         values = dict(self.camera.counts, pending=len(self.camera), **self.lock_counts)

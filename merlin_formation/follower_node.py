@@ -58,7 +58,8 @@ from geometry_msgs.msg import PointStamped
 from geometry_msgs.msg import TwistStamped
 from merlin.lockstep import ACK_SUFFIX, AckedInput, DirectInput, stamp_ns, StepGate, WATCHDOG
 from merlin.ros_util import (declare_table, DiagReport, fill_cmd, lockstep_qos, node_options,
-                             now_sec, odom_to_state, run, set_result, StartupError, updated)
+                             now_sec, odom_to_state, run, set_result, stamp_to_sec,
+                             StartupError, updated)
 from merlin_formation import params as P
 from merlin_formation.control import Follower
 from merlin_formation.monitoring import (desired_position, Every, frame_prefix, VALUE_NAMES,
@@ -129,10 +130,21 @@ class FollowerNode(Node):
         self.pub_form = self.create_publisher(DiagnosticArray, 'formation', 50)
         self.setup_monitoring(values)
         self.gate = None
+        twist = self.relative is not None and self.relative.target_speed == 'topic'
         if values['lockstep']:
             acked = values['leader_acked']
             self.leader_in = AckedInput('leader') if acked else DirectInput('leader')
             self.gate = StepGate([self.leader_in])
+            if twist:       # target/twist: a second acked input of the same camera
+                self.twist_in = AckedInput('twist')
+                self.gate.inputs.insert(0, self.twist_in)
+                self.sub_twist('target/twist', lambda m: (self.twist_in.on_data(m),
+                                                          self.run_steps()))
+                self.create_subscription(
+                    PointStamped, self.resolve_topic_name('target/twist') + ACK_SUFFIX,
+                    lambda m: (self.twist_in.on_ack(stamp_ns(m.header.stamp), m.point.x,
+                                                    m.header.frame_id), self.run_steps()),
+                    lockstep_qos())
             self.create_subscription(lead_type, lead_topic, self.on_leader_step,
                                      lockstep_qos() if acked else 50)
             if acked:
@@ -146,15 +158,17 @@ class FollowerNode(Node):
             self.get_logger().info('lockstep controller; leader data '
                                    + ('acked by its source' if acked else 'direct'))
         else:
+            if twist:
+                self.sub_twist('target/twist', self.feed_twist)
             self.create_subscription(lead_type, lead_topic, self.on_leader, 50)
             self.create_subscription(Odometry, 'odom', self.on_own, 50)
         self.add_on_set_parameters_callback(self.on_set)
         self.create_timer(max(self.own_timeout / 2.0, 0.05), self.watchdog)
 
     def on_set(self, changes):
-        if any(c.name in ('lockstep', 'leader_acked', 'source') for c in changes):
-            return set_result('lockstep, leader_acked and source are fixed at start; restart '
-                              'the follower to change them')
+        if any(c.name in ('lockstep', 'leader_acked', 'source', 'target_speed') for c in changes):
+            return set_result('lockstep, leader_acked, source and target_speed are fixed at '
+                              'start; restart the follower to change them')
         try:
             cfg, warnings = configure(updated(self, P.FOLLOWER, changes))
         except ValueError as exc:
@@ -179,6 +193,16 @@ class FollowerNode(Node):
 
     def on_leader(self, msg):
         self.feed(msg)
+
+    def sub_twist(self, topic, callback):
+        from geometry_msgs.msg import TwistStamped
+        self.create_subscription(TwistStamped, topic, callback,
+                                 lockstep_qos() if self.gate is not None else 50)
+
+    def feed_twist(self, msg):
+        """``target/twist``: the target speed of the frame with the same capture stamp."""
+        self.law.on_twist(stamp_to_sec(msg.header.stamp), msg.twist.linear.x,
+                          msg.twist.angular.z)
 
     def on_own(self, msg):
         self.last_own_wall = now_sec(self)
@@ -213,6 +237,8 @@ class FollowerNode(Node):
 
     def run_steps(self):
         for _, own, inputs in self.gate.ready_steps():
+            for m in inputs.get('twist', ()):
+                self.feed_twist(m)
             for m in inputs['leader']:
                 self.feed(m)
             self.law.on_own(odom_to_state(own))

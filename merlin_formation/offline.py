@@ -104,6 +104,8 @@ def simulate(scn, duration=None):
             if f in cameras:
                 cameras[f].capture(t, meas[links[f]], meas[f])
                 for frame in cameras[f].pop_due(t):
+                    if frame.detected and fol.cfg.target_speed == 'topic':
+                        fol.on_twist(frame.t, frame.v, frame.omega)   # target/twist
                     fol.on_frame(frame)
             elif f in lines:
                 lines[f].push(t, meas[links[f]])

@@ -16,7 +16,7 @@ from merlin_formation.control import FollowerConfig, Gains, MODES
 from merlin_formation.delay import DelayConfig
 from merlin_formation.model import Limits
 from merlin_formation.paths import LeaderPath, PATHS
-from merlin_formation.relative import RelativeConfig
+from merlin_formation.relative import RelativeConfig, SPEED_SOURCES
 
 
 @dataclass(frozen=True)
@@ -95,6 +95,9 @@ FOLLOWER = LIMITS + (
     Param('speed_window', _R.speed_window, 'source relative: baseline of the target speed '
           'estimator (arc through the newest and the oldest target pose within it)', 's',
           0.0, 10.0),
+    Param('target_speed', _R.target_speed, "source relative: 'estimate' = from successive "
+          "target poses and the own odometry (speed_window); 'topic' = from target/twist "
+          '(TwistStamped stamped at capture time)', choices=SPEED_SOURCES),
 )
 
 _D = DelayConfig()
@@ -132,6 +135,8 @@ CAMERA = (
           0, 2 ** 31 - 1),
     Param('frame_prefix', '', 'prefix of the base frame id <prefix>base_link of the poses; '
           'empty = the namespace, "/" = none'),
+    Param('publish_twist', False, "also publish the target's odometry twist at the capture "
+          'time on target/twist (TwistStamped), with each detection'),
 ) + LOCKSTEP
 
 _P = LeaderPath()
@@ -261,12 +266,13 @@ def camera_config(values):
 def relative_config(values):
     """Return the :class:`RelativeConfig` of a ``source: relative`` follower, else ``None``."""
     m = _merged(FOLLOWER, values)
-    errors = check_ranges(FOLLOWER, {k: m[k] for k in ('source', 'speed_window')})
+    errors = check_ranges(FOLLOWER, {k: m[k] for k in ('source', 'speed_window',
+                                                       'target_speed')})
     if errors:
         raise ValueError('; '.join(errors))
     if m['source'] != 'relative':
         return None
-    return RelativeConfig(float(m['speed_window']))
+    return RelativeConfig(float(m['speed_window']), m['target_speed'])
 
 
 def source_errors(cfg, relative, camera_delay=None):

@@ -35,6 +35,14 @@ an arc and noiseless frames; a longer window averages the camera noise (the
 noise of ``v`` falls like ``1 / speed_window``) and lags the target's
 manoeuvres by about half the window.  With a single frame the speed is 0.
 
+**Target speed from a topic** (``target_speed: topic``): the follower reads
+``target/twist`` (``geometry_msgs/TwistStamped`` stamped with the capture
+time of the frame it belongs to: ``linear.x = v_L``, ``angular.z = omega_L``),
+e.g. a camera system's own estimate; the ``camera`` sim node publishes the
+target's odometry twist there with ``publish_twist: true``.  A frame uses the
+twist of its own capture stamp, else the newest older one (counted in
+``twist_missing``), else 0.
+
 **Losing the target**: a frame that says *no target* (out of the field of
 view or of range) and is the newest frame stops the robot at once with
 status ``target_lost`` and the reason; the next detection resumes
@@ -55,16 +63,24 @@ REASON_TEXT = {'out_of_fov': 'target out of the field of view',
                'out_of_range': 'target out of the camera range'}
 
 
+#: Where the target speed comes from.
+SPEED_SOURCES = ('estimate', 'topic')
+
+
 @dataclass(frozen=True)
 class RelativeConfig:
-    """``speed_window`` [s]: baseline of the target speed estimator, ``> 0``."""
+    """``speed_window`` [s]: estimator baseline, ``> 0``; ``target_speed``: its source."""
 
     speed_window: float = 1.0
+    target_speed: str = 'estimate'
 
     def __post_init__(self):
         check_finite('speed_window', self.speed_window)
         if not 0.0 < self.speed_window <= 10.0:
             raise ValueError(f'speed_window = {self.speed_window} s must lie in (0, 10]')
+        if self.target_speed not in SPEED_SOURCES:
+            raise ValueError(f"target_speed = '{self.target_speed}' is not one of "
+                             + ', '.join(SPEED_SOURCES))
 
 
 def target_in_odom(own, x, y, yaw, t):
@@ -95,9 +111,12 @@ class RelativeTracker:
         self.newest_t = None            # capture stamp of the newest frame [s]
         self.lost = ''                  # reason of the newest frame, '' = it had the target
         self.poses = deque()            # recent target poses in the odom frame
+        self.twists = deque()           # target/twist: (t, v, omega), increasing stamps
         follower.counts.update({'frames_received': 0, 'frames_dropped_old': 0,
                                 'frames_no_target': 0, 'frames_no_history': 0,
                                 'target_lost_steps': 0})
+        if self.cfg.target_speed == 'topic':
+            follower.counts.update({'twists_received': 0, 'twist_missing': 0})
 
     @property
     def counts(self):
@@ -132,8 +151,32 @@ class RelativeTracker:
         poses.append(pose)
         while poses[0].t < pose.t - self.cfg.speed_window - 1e-9:
             poses.popleft()
-        v, omega = estimate_twist(poses[0], pose) if len(poses) > 1 else (0.0, 0.0)
+        if self.cfg.target_speed == 'topic':
+            v, omega = self._twist_at(frame.t)
+        else:
+            v, omega = estimate_twist(poses[0], pose) if len(poses) > 1 else (0.0, 0.0)
         return self.follower.on_leader(pose._replace(v=v, omega=omega))
+
+    def on_twist(self, t, v, omega):
+        """Store the target speed ``v`` [m/s], ``omega`` [rad/s] of capture stamp ``t`` [s]."""
+        self.follower.counts['twists_received'] = self.follower.counts.get(
+            'twists_received', 0) + 1
+        tw = self.twists
+        if tw and t <= tw[-1][0]:
+            return
+        tw.append((t, v, omega))
+        while tw[0][0] < t - self.follower.cfg.leader_timeout - 1.0:
+            tw.popleft()
+
+    def _twist_at(self, t):
+        best = None
+        for tw in self.twists:
+            if tw[0] > t + 1e-9:
+                break
+            best = tw
+        if best is None or abs(best[0] - t) > 1e-9:
+            self.follower.counts['twist_missing'] += 1
+        return (0.0, 0.0) if best is None else best[1:]
 
     def on_own(self, state):
         return self.follower.on_own(state)

@@ -41,6 +41,10 @@ def camera_link(doc, follower, listed, cfg, node_params, ts=None):
         raise ValueError(f'camera ts = {camera.ts} s must equal the sim ts = {ts} s '
                          '(one frame per step)')
     errors = P.source_errors(cfg, relative, camera.effective_max)
+    twist = bool(node_params(doc, f'/{follower}/camera').get('publish_twist', False))
+    if relative.target_speed == 'topic' and not twist:
+        errors.append('target_speed = topic needs its camera to publish target/twist '
+                      '(publish_twist: true)')
     if errors:
         raise ValueError('; '.join(errors))
     return camera, relative

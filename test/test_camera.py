@@ -194,6 +194,22 @@ def test_speed_estimator_is_exact_for_a_target_on_an_arc_without_noise():
     assert abs(lead.omega - v_L * math.tan(beta_L) / 0.5) < 1e-9
 
 
+def test_target_speed_from_a_topic_uses_the_twist_of_the_frames_capture_stamp():
+    tr = RelativeTracker(Follower(P.follower_config({'rho_d': 1.5, 'delay_max': 0.6})),
+                         RelativeConfig(1.0, 'topic'))
+    for k in range(4):
+        tr.on_own(State(k * TS, -1.5, 0.0, 0.0))
+    tr.on_twist(0.1, 0.3, 0.05)
+    tr.on_twist(0.2, 0.4, 0.06)
+    tr.on_frame(Frame(0.1, 0.6, '', 1.5, 0.0, 0.0))
+    assert (tr.leader.v, tr.leader.omega) == (0.3, 0.05)
+    tr.on_frame(Frame(0.3, 0.8, '', 1.5, 0.0, 0.0))          # no twist of 0.3: the newest older
+    assert (tr.leader.v, tr.leader.omega) == (0.4, 0.06)
+    assert tr.counts['twist_missing'] == 1 and tr.counts['twists_received'] == 2
+    with pytest.raises(ValueError, match="target_speed = 'guess' is not one of estimate, topic"):
+        RelativeConfig(1.0, 'guess')
+
+
 def test_rule_2_on_capture_stamps_drops_older_frames_and_counts_them():
     tr = tracker()
     tr.on_own(State(0.0, -1.5, 0.0, 0.0))

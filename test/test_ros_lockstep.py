@@ -273,6 +273,28 @@ def test_visual_tracking_with_cameras_equals_offline_at_every_step(tmp_path):
         raise AssertionError(run.explain(f'camera run not exact: {exc}')) from None
 
 
+def test_target_speed_from_a_topic_equals_offline_at_every_step(tmp_path):
+    """target_speed: topic: the camera's target/twist is a second acked input."""
+    import yaml
+    from merlin_formation import scenario as S
+    from merlin_formation.offline import simulate
+    doc = yaml.safe_load(S.resolve('visual_tracking').read_text())
+    doc['merlin_scenario']['ros__parameters']['duration'] = 30.0
+    doc['/**/follower']['ros__parameters']['target_speed'] = 'topic'
+    doc['/**/camera']['ros__parameters']['publish_twist'] = True
+    path = tmp_path / 'twist.yaml'
+    path.write_text(yaml.safe_dump(doc, sort_keys=False))
+    res = simulate(S.load(path))
+    with Run(tmp_path, str(path)) as run:
+        run.wait()
+    got = assert_exact(run, str(path))
+    for f in ('merlin_p', 'merlin_pd'):
+        c = got['followers'][f]['counts']
+        assert c['twists_received'] == res.counts[f]['twists_received'] == \
+            res.counts[f]['frames_received'] - res.counts[f]['frames_no_target'] > 200, (f, c)
+        assert res.counts[f]['twist_missing'] == 0
+
+
 def lost_target_file(tmp_path):
     """One camera follower behind a target on a tight circle, with a 40 deg field of view."""
     import yaml

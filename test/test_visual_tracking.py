@@ -144,6 +144,8 @@ def test_a_target_out_of_view_stops_the_follower_and_it_resumes(tmp_path):
      ['merlin_p: camera ts = 0.2 s must equal the sim ts = 0.1 s']),
     (lambda d: d['/**/camera']['ros__parameters'].update(dropout=1.0),
      ['dropout = 1.0 must lie in [0, 1)']),
+    (lambda d: d['/**/follower']['ros__parameters'].update(target_speed='topic'),
+     ['merlin_p: target_speed = topic needs its camera to publish target/twist']),
 ])
 def test_bad_camera_links_are_refused_before_anything_starts(tmp_path, change, words):
     d = doc()
