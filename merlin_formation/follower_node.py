@@ -47,7 +47,8 @@ no leader odometry: it subscribes ``target/pose``
 (``geometry_msgs/PoseWithCovarianceStamped``, the target's pose in the own
 base frame, stamped at capture time; a ``camera`` node publishes it) and
 runs :class:`merlin_formation.relative.RelativeTracker` (rules 1-4 on the
-capture stamps, the documented target speed estimator, stop with status
+capture stamps, the documented target speed estimator or ``target/twist``
+with ``target_speed: topic``, stop with status
 ``target_lost`` when the newest frame holds no target).
 """
 import math
@@ -115,9 +116,11 @@ class FollowerNode(Node):
             from merlin_formation.camera_node import frame_from_msg
             lead_type, lead_topic = PoseWithCovarianceStamped, 'target/pose'
             self.feed = lambda m: self.law.on_frame(frame_from_msg(m))
+            speed = (f"from {self.resolve_topic_name('target/twist')}"
+                     if self.relative.target_speed == 'topic'
+                     else f'estimated over {self.relative.speed_window} s')
             self.get_logger().info('source relative: target pose on '
-                                   f"{self.resolve_topic_name('target/pose')}, speed estimated "
-                                   f'over {self.relative.speed_window} s')
+                                   f"{self.resolve_topic_name('target/pose')}, speed {speed}")
         else:
             lead_type, lead_topic = Odometry, 'leader/odom'
             self.feed = lambda m: self.follower.on_leader(odom_to_state(m))
