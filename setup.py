@@ -49,6 +49,7 @@ EXECUTABLES = {
     'target': 'merlin_convoy.target_node:main',
     'convoy_monitor': 'merlin_convoy.monitor_node:main',
     'convoy_plan': 'merlin_convoy.plan_cli:main',
+    'camera': 'merlin_formation.camera_node:main',  # simulated camera: relative pose (3.7.3)
 }
 
 #: The controllers ``merlin scenario`` runs (``merlin_scenario.controller`` of a

@@ -41,6 +41,15 @@ lockstep run:
 
 ``frame_prefix`` (default: the namespace, ``merlin2/``) makes the frame ids
 unique; the command is stamped in ``<prefix>/base_link``.
+
+With ``source: relative`` (Sec. 3.7.3, no communication) the follower reads
+no leader odometry: it subscribes ``target/pose``
+(``geometry_msgs/PoseWithCovarianceStamped``, the target's pose in the own
+base frame, stamped at capture time; a ``camera`` node publishes it) and
+runs :class:`merlin_formation.relative.RelativeTracker` (rules 1-4 on the
+capture stamps, the documented target speed estimator or ``target/twist``
+with ``target_speed: topic``, stop with status
+``target_lost`` when the newest frame holds no target).
 """
 import math
 import time
@@ -50,19 +59,20 @@ from geometry_msgs.msg import PointStamped
 from geometry_msgs.msg import TwistStamped
 from merlin.ros_util import (check_parked, declare_table, DiagReport, fill_cmd, lockstep_qos,
                              node_options, now_sec, odom_to_state, own_watchdog, run,
-                             set_result, StartupError, updated)
+                             set_result, stamp_to_sec, StartupError, updated)
 from merlin.sim.lockstep import ACK_SUFFIX, AckedInput, DirectInput, stamp_ns, StepGate
 from merlin_formation import params as P
 from merlin_formation.control import Follower
 from merlin_formation.monitoring import (desired_position, Every, frame_prefix, VALUE_NAMES,
                                          values_vector)
+from merlin_formation.relative import REASON_TEXT, RelativeTracker, TARGET_LOST
 from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
 WHY = {'no_own_state': 'no own odometry yet', 'no_leader': 'no leader data yet',
        'stale': 'leader data too old', 'no_history': 'own state at the leader stamp not stored',
-       'too_close': 'closer to the leader than rho_min'}
+       'too_close': 'closer to the leader than rho_min', TARGET_LOST: 'target lost'}
 
 
 def configure(values):
@@ -74,6 +84,7 @@ def configure(values):
     """
     cfg = P.follower_config(values)
     errors, warnings, _ = P.gain_errors(cfg)
+    errors += P.source_errors(cfg, P.relative_config(values))
     if errors:
         raise ValueError('; '.join(errors))
     return cfg, warnings
@@ -96,6 +107,23 @@ class FollowerNode(Node):
             f'd_alpha {cfg.gains.d_alpha}, {P.certified_text(cfg)}')
         self.own_timeout = values['own_timeout']
         self.follower = Follower(cfg)
+        self.relative = P.relative_config(values)
+        # law: the follower itself, or the follower fed by camera frames (source: relative)
+        self.law = (self.follower if self.relative is None
+                    else RelativeTracker(self.follower, self.relative))
+        if self.relative is not None:
+            from geometry_msgs.msg import PoseWithCovarianceStamped
+            from merlin_formation.camera_node import frame_from_msg
+            lead_type, lead_topic = PoseWithCovarianceStamped, 'target/pose'
+            self.feed = lambda m: self.law.on_frame(frame_from_msg(m))
+            speed = (f"from {self.resolve_topic_name('target/twist')}"
+                     if self.relative.target_speed == 'topic'
+                     else f'estimated over {self.relative.speed_window} s')
+            self.get_logger().info('source relative: target pose on '
+                                   f"{self.resolve_topic_name('target/pose')}, speed {speed}")
+        else:
+            lead_type, lead_topic = Odometry, 'leader/odom'
+            self.feed = lambda m: self.follower.on_leader(odom_to_state(m))
         self.last_status = None
         self.last_own_wall = None
         self.watchdog_stopped = False
@@ -108,15 +136,26 @@ class FollowerNode(Node):
         self.pub_form = self.create_publisher(DiagnosticArray, 'formation', 50)
         self.setup_monitoring(values)
         self.gate = None
+        twist = self.relative is not None and self.relative.target_speed == 'topic'
         if values['lockstep']:
             acked = values['leader_acked']
             self.leader_in = AckedInput('leader') if acked else DirectInput('leader')
             self.gate = StepGate([self.leader_in])
-            self.create_subscription(Odometry, 'leader/odom', self.on_leader_step,
+            if twist:       # target/twist: a second acked input of the same camera
+                self.twist_in = AckedInput('twist')
+                self.gate.inputs.insert(0, self.twist_in)
+                self.sub_twist('target/twist', lambda m: (self.twist_in.on_data(m),
+                                                          self.run_steps()))
+                self.create_subscription(
+                    PointStamped, self.resolve_topic_name('target/twist') + ACK_SUFFIX,
+                    lambda m: (self.twist_in.on_ack(stamp_ns(m.header.stamp), m.point.x,
+                                                    m.header.frame_id), self.run_steps()),
+                    lockstep_qos())
+            self.create_subscription(lead_type, lead_topic, self.on_leader_step,
                                      lockstep_qos() if acked else 50)
             if acked:
                 self.create_subscription(PointStamped,
-                                         self.resolve_topic_name('leader/odom') + ACK_SUFFIX,
+                                         self.resolve_topic_name(lead_topic) + ACK_SUFFIX,
                                          self.on_ack, lockstep_qos())
             self.create_subscription(Odometry, 'odom', self.on_own_step, 50)
             self.parked_since = (None, 0.0)
@@ -125,15 +164,17 @@ class FollowerNode(Node):
             self.get_logger().info('lockstep controller; leader data '
                                    + ('acked by its source' if acked else 'direct'))
         else:
-            self.create_subscription(Odometry, 'leader/odom', self.on_leader, 50)
+            if twist:
+                self.sub_twist('target/twist', self.feed_twist)
+            self.create_subscription(lead_type, lead_topic, self.on_leader, 50)
             self.create_subscription(Odometry, 'odom', self.on_own, 50)
         self.add_on_set_parameters_callback(self.on_set)
         self.create_timer(max(self.own_timeout / 2.0, 0.05), self.watchdog)
 
     def on_set(self, changes):
-        if any(c.name in ('lockstep', 'leader_acked') for c in changes):
-            return set_result('lockstep and leader_acked are fixed at start; restart the '
-                              'follower to change them')
+        if any(c.name in ('lockstep', 'leader_acked', 'source', 'target_speed') for c in changes):
+            return set_result('lockstep, leader_acked, source and target_speed are fixed at '
+                              'start; restart the follower to change them')
         try:
             cfg, warnings = configure(updated(self, P.FOLLOWER, changes))
         except ValueError as exc:
@@ -141,6 +182,8 @@ class FollowerNode(Node):
         for w in warnings:
             self.get_logger().warning(f'gains stable but oscillatory: {w}')
         self.follower.cfg = cfg
+        if self.relative is not None:
+            self.relative = self.law.cfg = P.relative_config(updated(self, P.FOLLOWER, changes))
         for c in changes:
             if c.name == 'own_timeout':
                 self.own_timeout = c.value
@@ -155,13 +198,23 @@ class FollowerNode(Node):
         return set_result(None)
 
     def on_leader(self, msg):
-        self.follower.on_leader(odom_to_state(msg))
+        self.feed(msg)
+
+    def sub_twist(self, topic, callback):
+        from geometry_msgs.msg import TwistStamped
+        self.create_subscription(TwistStamped, topic, callback,
+                                 lockstep_qos() if self.gate is not None else 50)
+
+    def feed_twist(self, msg):
+        """``target/twist``: the target speed of the frame with the same capture stamp."""
+        self.law.on_twist(stamp_to_sec(msg.header.stamp), msg.twist.linear.x,
+                          msg.twist.angular.z)
 
     def on_own(self, msg):
         self.last_own_wall = now_sec(self)
         self.watchdog_stopped = False
-        self.follower.on_own(odom_to_state(msg))
-        self.answer(self.follower.command(), msg.header.stamp)
+        self.law.on_own(odom_to_state(msg))
+        self.answer(self.law.command(), msg.header.stamp)
 
     def answer(self, cmd, stamp):
         """Publish the command stamped like the own odometry it answers, and the report."""
@@ -196,11 +249,13 @@ class FollowerNode(Node):
 
     def run_steps(self):
         for t_ns, own, inputs in self.gate.ready_steps():
+            for m in inputs.get('twist', ()):
+                self.feed_twist(m)
             for m in inputs['leader']:
-                self.follower.on_leader(odom_to_state(m))
-            self.follower.on_own(odom_to_state(own))
+                self.feed(m)
+            self.law.on_own(odom_to_state(own))
             self.answered_ns = t_ns
-            self.answer(self.follower.command(), own.header.stamp)
+            self.answer(self.law.command(), own.header.stamp)
 
     def check_parked(self):
         """Say once per step what a step parked for over a second (wall) waits for."""
@@ -218,8 +273,14 @@ class FollowerNode(Node):
                     self.get_logger().info(f'tracking resumed (delay {cmd.delay:.2f} s)')
             elif cmd.status == 'stale':
                 self.get_logger().warning(
-                    f'leader data {cmd.delay:.2f} s old > leader_timeout {cfg.leader_timeout} s: '
+                    f'{"newest camera frame" if self.relative else "leader data"} '
+                    f'{cmd.delay:.2f} s old > leader_timeout {cfg.leader_timeout} s: '
                     'stopping the robot until fresh data arrives')
+            elif cmd.status == TARGET_LOST:
+                self.get_logger().warning(
+                    f'stopped: target lost: {REASON_TEXT.get(self.law.lost, self.law.lost)} '
+                    f'(frame captured at t = {self.law.newest_t:.2f} s); resuming when it is '
+                    'seen again')
             else:
                 self.get_logger().warning(f'stopped: {WHY[cmd.status]}')
             self.last_status = cmd.status
@@ -238,7 +299,11 @@ class FollowerNode(Node):
             values['repeated_answers'] = self.repeated_answers
             if isinstance(self.leader_in, DirectInput):
                 values['leader_duplicates'] = self.leader_in.duplicates
+        if self.relative is not None:
+            values['target_lost_reason'] = self.law.lost or 'none'
         text = 'tracking' if cmd.status == 'ok' else 'stopped: ' + WHY[cmd.status]
+        if cmd.status == TARGET_LOST:
+            text += ': ' + REASON_TEXT.get(self.law.lost, self.law.lost)
         self.pub_form.publish(self.diag.update(cmd.t, level, text, values))
         now = time.monotonic()
         if now >= self.next_output:

@@ -50,6 +50,8 @@ class Scenario(ScenarioBase):
     noise_seed: int = 0
     cmd_timeout: float = 0.5
     doc: dict = field(default_factory=dict, repr=False)
+    cameras: Dict[str, object] = field(default_factory=dict)    # follower -> CameraConfig
+    relative: Dict[str, object] = field(default_factory=dict)   # follower -> RelativeConfig
     params_file: Optional[Path] = None      # what the nodes load; None: ``path``
     PLUGIN = 'merlin_formation.scenario_plugin'
 
@@ -87,6 +89,8 @@ def from_doc(doc, path):
         path_cfg = P.leader_path(node_params(doc, f'/{leader}/leader'))
         links, followers = [], {}
         buffers = bool(meta.get('delay_buffers', True))
+        cam_names = [str(c) for c in (meta.get('cameras') or [])]
+        cameras, relative = {}, {}
         for text in meta.get('links') or []:
             lead, _, fol = str(text).partition('>')
             lead, fol = lead.strip(), fol.strip()
@@ -101,10 +105,18 @@ def from_doc(doc, path):
                          else None)
                 if delay is not None and delay.delay_max <= 0.0:
                     delay = None        # a zero-delay link is a direct link (no buffer)
+                if fol in cam_names or P.relative_config(node_params(doc, f'/{fol}/follower')):
+                    from merlin_formation.visual import camera_link
+                    cameras[fol], relative[fol] = camera_link(doc, fol, fol in cam_names,
+                                                              followers[fol], node_params, ts)
+                    delay = None        # the camera is the link: no delay buffer
             except ValueError as exc:
                 raise ScenarioError(f'{fname}: {fol}: {exc}') from None
             links.append(Link(lead, fol, delay))
         limits = P.limits_from(sim)
+        for c in cam_names:
+            if c not in followers:
+                raise ScenarioError(f"{fname}: {META}.cameras: '{c}' is not a follower of links")
         _check_tree(fname, leader, links)
         return Scenario(
             name=path.stem, path=path, description=str(meta.get('description', '')),
@@ -114,7 +126,7 @@ def from_doc(doc, path):
             links=links, followers=followers, limits=limits,
             noise=(float(sim.get('noise_xy', 0.0)), float(sim.get('noise_theta', 0.0))),
             noise_seed=int(sim.get('seed', 0)), cmd_timeout=float(sim.get('cmd_timeout', 0.5)),
-            doc=doc)
+            doc=doc, cameras=cameras, relative=relative)
     except ScenarioError:
         raise
     except (ValueError, TypeError) as exc:
@@ -123,10 +135,10 @@ def from_doc(doc, path):
 
 #: The parameters each node that a scenario starts declares (the tables of params.py).
 NODE_TABLES = {'follower': P.FOLLOWER, 'delay_buffer': P.DELAY_BUFFER, 'sim': P.SIM,
-               'leader': P.LEADER, 'monitor': P.MONITOR}
+               'leader': P.LEADER, 'monitor': P.MONITOR, 'camera': P.CAMERA}
 #: The keys of the ``merlin_scenario`` entry.
 META_KEYS = ('controller', 'description', 'duration', 'settle_time', 'leader', 'links',
-             'delay_buffers')
+             'delay_buffers', 'cameras')
 
 
 def check_keys(doc, fname, robots):
@@ -192,8 +204,12 @@ def node_specs(scn, summary_file=None, sim_overrides=(), extra_subscribers=0,
     for f in order(scn):
         lk = scn.link_of(f)
         expect[f] += 1                           # its follower node
-        expect[lk.leader] += 1                   # its delay buffer, or the follower itself
-        if lk.delay is not None:
+        expect[lk.leader] += 1                   # its delay buffer, camera, or the follower
+        if f in scn.cameras:
+            from merlin_formation.visual import camera_specs
+            expect[f] += 1                       # the camera watches its own robot too
+            specs += camera_specs(NodeSpec, f, lk.leader, step, lockstep)
+        elif lk.delay is not None:
             specs.append(NodeSpec('delay_buffer', 'delay_buffer', f'/{f}',
                                   remappings=(('input', f'/{lk.leader}/odom'),
                                               ('output', f'/{f}/leader/odom')),

@@ -83,6 +83,16 @@ def plot_bag(scn, bag, out):
                           scn.settle_time)
 
 
+def add_from_bag(scn, summary, bag):
+    """Add the camera links' estimates (Sec. 3.7.3) from a recording to ``summary``."""
+    from merlin_formation.visual import add_camera_estimates
+    add_camera_estimates(summary, scn, bag)
+
+
 def format_summary(summary):
-    """Table 3.1's form: each follower's mean +- std of rho and alpha."""
-    return format_table(summary['followers'], summary['settle_time'])
+    """Return Table 3.1's form: each follower's mean +- std of rho and alpha (and cameras)."""
+    text = format_table(summary['followers'], summary['settle_time'])
+    if any('camera' in v for v in summary['followers'].values()):
+        from merlin_formation.visual import format_camera_table
+        text += '\n' + format_camera_table(summary['followers'])
+    return text

@@ -72,7 +72,7 @@ def defaults(table):
     return {p.name: p.default for p in table}
 
 
-def _merged(table, values):
+def merged(table, values):
     out = defaults(table)
     out.update({k: v for k, v in values.items() if k in out})
     return out
@@ -99,11 +99,11 @@ def check_ranges(table, values):
 
 
 def build(table, values, factory):
-    merged = _merged(table, values)
-    errors = check_ranges(table, merged)
+    values = merged(table, values)
+    errors = check_ranges(table, values)
     if errors:
         raise ValueError('; '.join(errors))
-    return factory(merged)
+    return factory(values)
 
 
 def limits_from(values):

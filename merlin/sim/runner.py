@@ -315,6 +315,8 @@ def run_ros(scn, args, out):
     summary['recorded'] = rec.counts() if record else {}
     if record:
         summary['bag'] = str(out / 'bag')
+        if hasattr(plug, 'add_from_bag'):       # what only the recording holds
+            plug.add_from_bag(scn, summary, out / 'bag')
         if not args.no_plot:
             summary['plot'] = str(plug.plot_bag(scn, out / 'bag', out))
     return summary
