@@ -9,10 +9,11 @@ robots, ``--rate 0.5``), with the agents as separate processes, and injects:
   t = 4 s of sim time, then continued.
 
 From the MCAP recording it prints, per fault: the smallest distance between
-two cars over the run, and the recovery time: from the fault until the
-spacing error (max |gap - 2 pi / N| over the three cars, the stopped one
-included) stays below 10 deg and every live car stays within 0.2 m of the
-circle.
+two cars over the run; the recovery time: from the fault until the spacing
+error (max |gap - 2 pi / N| over the three cars, the stopped one included)
+stays below 10 deg and every live car stays within 0.2 m of the circle (0
+when the ring never leaves those bounds); and the largest spacing error and
+radial error of the live cars after the fault.
 
     .venv/bin/python bench/bench_convoy_faults.py [--duration 12]
 """
@@ -92,7 +93,9 @@ def analyse(out, t_fault):
         recovered = t_fault
     else:
         recovered = t[bad[-1] + 1] if bad[-1] + 1 < n else None
-    return float(d.min()), (None if recovered is None else float(recovered - t_fault))
+    after = t >= t_fault
+    return (float(d.min()), (None if recovered is None else float(recovered - t_fault)),
+            float(spacing[after].max()), float(radial[after][:, live].max()))
 
 
 def main():
@@ -100,7 +103,8 @@ def main():
     ap.add_argument('--duration', type=float, default=12.0)
     a = ap.parse_args()
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-    print(f'{"fault":<8}{"at t [s]":>10}{"min distance [m]":>18}{"recovery [s]":>14}')
+    print(f'{"fault":<8}{"at t [s]":>10}{"min distance [m]":>18}{"recovery [s]":>14}'
+          f'{"spacing max after [deg]":>25}{"radial max after [m]":>22}')
     for fault in ('kill', 'freeze'):
         with tempfile.TemporaryDirectory(prefix='merlin-faults-') as tmp:
             t0 = time.monotonic()
@@ -108,9 +112,9 @@ def main():
             if t_fault is None:
                 print(f'{fault:<8}  the fault never fired ({time.monotonic() - t0:.0f} s)')
                 continue
-            dmin, rec = analyse(Path(tmp) / 'run', t_fault)
+            dmin, rec, sp, rad = analyse(Path(tmp) / 'run', t_fault)
             print(f'{fault:<8}{t_fault:>10.2f}{dmin:>18.3f}'
-                  f'{"not recovered" if rec is None else f"{rec:.2f}":>14}')
+                  f'{"not recovered" if rec is None else f"{rec:.2f}":>14}{sp:>25.2f}{rad:>22.3f}')
     return 0
 
 
