@@ -9,6 +9,7 @@ turns their values into a validated library object with the converters
 below; ``merlin scenario`` runs the same converters on the YAML file, so a
 bad value is refused with the same message before any process starts.
 """
+from dataclasses import replace
 import math
 
 from merlin.sim.params import (  # noqa: F401 - re-exported for the convoy nodes
@@ -23,8 +24,13 @@ MODES = ('decentralized', 'centralized')
 _A = AgentParams()
 _C = AgentConfig()
 
+#: The limits (3.5) with the convoy's defaults (5.5.2 / Fig. 5.12: steering within +-0.3 rad;
+#: l = 0.25 m and v <= 2 m/s are the project's choices, the text gives neither).
+CONVOY_LIMITS = tuple(replace(p, default={'wheelbase': _A.wheelbase, 'v_max': _A.v_max,
+                                          'beta_max': _A.beta_max}[p.name]) for p in LIMITS)
+
 #: ``convoy_agent`` (one per robot).
-AGENT = LIMITS + (
+AGENT = CONVOY_LIMITS + (
     Param('ts', _C.ts, 'control step: the sim step, or the period of the own odometry', 's',
           0.0001, 10.0),
     Param('ahead', '', 'the ring neighbour ahead (counter-clockwise), a robot namespace'),

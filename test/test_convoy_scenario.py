@@ -241,3 +241,31 @@ def test_headings_option_of_a_convoy_scenario(tmp_path):
         load(headings='inward')
     with pytest.raises(S.ScenarioError, match='heading_deviation is only used with headings'):
         load(heading_deviation=0.05)
+
+
+def test_convoy_plan_writes_gamma_star_for_the_agents(tmp_path):
+    out_file = tmp_path / 'gamma.yaml'
+    out = subprocess.run([sys.executable, '-m', 'merlin', 'convoy_plan', 'convoy_experiment',
+                          '--dt', '0.01', '--max-iter', '5', '--json', '--out', str(out_file)],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    res = json.loads(out.stdout)
+    assert all(b <= a for a, b in zip(res['J'], res['J'][1:]))          # Armijo: monotone
+    assert res['iterations'] == len(res['J']) - 1 >= 1
+    assert '[convoy_plan] iteration   0  J = ' in out.stderr
+    doc = yaml.safe_load(out_file.read_text())
+    params = doc['/**/convoy_agent']['ros__parameters']
+    assert params == {'mode': 'centralized', 'gamma_star': res['gamma']}
+    cfg = P.agent_config(params)                  # the agents accept it
+    assert cfg.mode == 'centralized' and cfg.gamma_star == tuple(res['gamma'])
+
+
+@pytest.mark.parametrize('argv, msg', [
+    (['--agents', '2'], '--agents 2 must be >= 3'),
+    (['--dt', '0'], '--dt 0.0 must be > 0 s'),
+    (['--max-iter', '0'], '--max-iter 0 must be >= 1'),
+])
+def test_convoy_plan_refuses_bad_arguments(argv, msg):
+    out = subprocess.run([sys.executable, '-m', 'merlin', 'convoy_plan', 'convoy_experiment',
+                          *argv], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2 and msg in out.stderr, out.stderr

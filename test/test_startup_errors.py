@@ -173,3 +173,21 @@ def test_readme_refusal_examples_match_the_code():
     assert examples, 'README.md shows no "$ merlin ..." refusal example with its output line'
     for argv, expected in examples:
         assert _refused(*argv) == expected
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize('argv, words', [
+    (('convoy_agent', '--ros-args', '-r', '__ns:=/merlin1', '-p', 'ahead:=merlin1',
+      '-p', 'behind:=merlin3'), ["ahead = 'merlin1' is this robot itself"]),
+    (('convoy_agent', '--ros-args', '-r', '__ns:=/merlin1', '-p', 'ahead:=merlin2',
+      '-p', 'behind:=merlin3', '-p', 'gamma0:=[0.4,0.31]'),
+     ['gamma0 beta = 0.31 is outside +-beta_max = +-0.3 rad']),
+    (('convoy_agent', '--ros-args', '-r', '__ns:=/merlin1', '-p', 'ahead:=merlin2',
+      '-p', 'behind:=merlin3', '-p', 't_f:=0.0'), ['t_f', '0.0', '[0.0001, 100.0]']),
+    (('target', '--ros-args', '-p', 'phase_t0:=[0.0,5.0]'),
+     ['phase_vx = [0.0] must hold 2 numbers']),
+])
+def test_convoy_nodes_refuse_bad_parameters_naming_the_bound(argv, words):
+    line = _refused(*argv)
+    for w in words:
+        assert w in line, line
