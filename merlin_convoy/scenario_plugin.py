@@ -103,7 +103,10 @@ def plot_bag(scn, bag, out):
     OM = np.stack([odom[r][:n, 5] for r in scn.robots], axis=1)
     C = odom['target'][:n, 1:3]
     R = np.array([scn.schedule.r(t) for t in odom['target'][:n, 0]])
-    res = result_of(odom['target'][:n, 0], X, Y, TH, V, np.zeros_like(V), OM, C, R,
+    # the steering the odometry implies, beta = atan(l omega / v) (for the plot only)
+    B = np.where(np.abs(V) > 1e-3, np.arctan(scn.limits.wheelbase * OM / np.where(
+        np.abs(V) > 1e-3, V, 1.0)), 0.0)
+    res = result_of(odom['target'][:n, 0], X, Y, TH, V, B, OM, C, R,
                     np.full_like(V, np.nan), scn.ts, scn.schedule.phase_starts())
     plot(res, out / 'convoy.png', scn.name)
     return out / 'convoy.png'

@@ -161,6 +161,11 @@ def test_a_neighbours_gamma_going_stale_is_handled_and_recovered(tmp_path):
         assert log.rindex('both neighbours fresh again') > log.index('merlin2 silent'), \
             log_tails(run.out)
     assert_clear_and_spread(run, robots, live=[])
+    # the plot of a recording (what merlin scenario writes without --no-plot)
+    from merlin.sim import scenario as S
+    scn = S.load('convoy_experiment')
+    png = scn.controller.plot_bag(scn, run.out / 'bag', tmp_path)
+    assert png.is_file() and png.stat().st_size > 10000
 
 
 def test_spacing_helper_knows_balanced_rings():
