@@ -168,3 +168,12 @@ def test_observer_progress_is_the_slowest_live_stream_reported_every_few_steps()
     assert w.lagging(step_ns(26, TS)) == [] and w.lagging(step_ns(27, TS)) == ['/monitor']
     w.on_progress('/someone_else', step_ns(100, TS))
     assert list(w.progress) == ['/monitor']
+
+
+def test_observers_that_never_reported_are_told_apart():
+    from merlin.sim.lockstep import ObserverWindow, step_ns
+    w = ObserverWindow(['/monitor', '/scenario_recorder'], step_ns(25, 0.1))
+    assert w.unheard() == ['/monitor', '/scenario_recorder']
+    w.on_progress('/monitor', step_ns(3, 0.1))
+    assert w.unheard() == ['/scenario_recorder']
+    assert w.lagging(step_ns(30, 0.1)) == ['/monitor', '/scenario_recorder']

@@ -337,6 +337,10 @@ class ObserverWindow:
             return []
         return [o for o, p in self.progress.items() if p is None or p < need]
 
+    def unheard(self):
+        """Observers that have not reported yet (still discovering the streams they watch)."""
+        return [o for o, p in self.progress.items() if p is None]
+
 
 class PeerInput:
     """

@@ -172,6 +172,10 @@ class SimNode(Node):
                 self.counts['odom_resends'] += 1
                 self.by_name[name].pub.publish(self.by_name[name].odom)
         limit = self.start_timeout if self.k == 0 else self.lock_timeout
+        if self.phase == 'observers' and self.observers.unheard():
+            # an observer that never reported is still discovering its streams (the monitor
+            # starts with the sim, and matching its readers can take seconds): discovery time
+            limit = max(limit, self.start_timeout)
         if now - self.waiting_since <= limit:
             return
         if self.phase == 'observers':
