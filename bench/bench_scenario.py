@@ -43,19 +43,32 @@ import yaml
 
 def tree_20(path):
     """Write a 1 + 20 scenario: 4 followers of the leader, 4 sub-followers each."""
+    return tree(path, 20)
+
+
+def tree(path, followers):
+    """
+    Write a 1 + ``followers`` scenario (at most 20): a two-level tree on a straight path.
+
+    Up to 4 followers of the leader, each with up to 4 sub-followers, filled
+    in that order (20 gives 4 followers of the leader with 4 each).
+    """
+    if not 1 <= followers <= 20:
+        raise ValueError(f'followers = {followers} must lie in [1, 20]')
     first = [(2.0, math.pi / 4), (2.0, -math.pi / 4), (4.0, math.pi / 8), (4.0, -math.pi / 8)]
     second = [(2.5, math.pi / 5), (2.5, -math.pi / 5), (5.0, math.pi / 10), (5.0, -math.pi / 10)]
     poses = {'r00': (0.0, 0.0)}
     links, per = [], {}
     n = 0
-    for i, (rho, alpha) in enumerate(first):
+    n_first = min(4, followers)
+    for i, (rho, alpha) in enumerate(first[:n_first]):
         n += 1
         f = f'r{n:02d}'
         poses[f] = (-rho * math.cos(alpha), -rho * math.sin(alpha))
         links.append(f'r00>{f}')
         per[f] = (rho, alpha)
         base = poses[f]
-        for rho2, alpha2 in second:
+        for rho2, alpha2 in second[:max(0, min(4, followers - n_first - 4 * i))]:
             n += 1
             g = f'r{n:02d}'
             poses[g] = (base[0] - rho2 * math.cos(alpha2), base[1] - rho2 * math.sin(alpha2))
@@ -63,7 +76,7 @@ def tree_20(path):
             per[g] = (rho2, alpha2)
     doc = {
         'merlin_scenario': {'ros__parameters': {
-            'description': '1 leader + 20 followers (bench)', 'duration': 30.0,
+            'description': f'1 leader + {followers} followers (bench)', 'duration': 30.0,
             'settle_time': 15.0, 'leader': 'r00', 'links': links, 'delay_buffers': True}},
         '/**': {'ros__parameters': {'wheelbase': 0.5, 'v_max': 2.0, 'beta_max': 0.5,
                                     'ts': 0.1}},

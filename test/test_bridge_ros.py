@@ -426,10 +426,10 @@ def test_emulator_drives_and_stops_on_link_loss(ros, procs, peer_factory):
 
 # -- the chain: cmd_vel -> bridge -> UDP or pty -> emulator -> bridge -> odom -------------------
 
-def start_chain(ros, procs, namespace, transport):
+def start_chain(ros, procs, namespace, transport, link_timeout=0.5):
     learn = {} if transport == 'serial' else {'peer_port': 0, 'learn_peer': True}
     emu = procs('robot_emulator', namespace, transport='pty' if transport == 'serial' else 'udp',
-                bind_address='127.0.0.1', bind_port=0, robot_id=5, link_timeout=0.5,
+                bind_address='127.0.0.1', bind_port=0, robot_id=5, link_timeout=link_timeout,
                 diagnostics_period=0.2, **learn)
     endpoint = emulator_endpoint(ros, namespace, [emu])
     if transport == 'serial':
@@ -438,14 +438,16 @@ def start_chain(ros, procs, namespace, transport):
         link = {'bind_address': '127.0.0.1', 'bind_port': 0, 'peer_address': '127.0.0.1',
                 'peer_port': int(endpoint.rsplit(':', 1)[1])}
     bridge = procs('bridge', namespace, robot_id=5, cmd_timeout=0.4, diagnostics_period=0.2,
-                   **link)
+                   link_timeout=link_timeout, **link)
     return emu, bridge
 
 
 @pytest.mark.parametrize('transport', ['udp', 'serial'])
 def test_watchdog_stops_the_emulated_robot(ros, procs, transport):
     ns = f'/chain_{transport}'
-    emu, bridge = start_chain(ros, procs, ns, transport)
+    # the link timeouts well above the watchdog's 0.4 s: on a loaded machine a telemetry
+    # gap of 0.5 s would report the link down, and this test is about the watchdog
+    emu, bridge = start_chain(ros, procs, ns, transport, link_timeout=3.0)
     odoms = []
     n = ros.node
     n.create_subscription(Odometry, f'{ns}/odom', odoms.append, 100)

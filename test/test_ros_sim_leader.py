@@ -74,7 +74,16 @@ def test_leader_drives_its_path_and_relays_teleop(node_process, ros_node):
     assert (c1.linear.x, c1.angular.z) == pytest.approx((0.5, 0.5 * math.tan(0.1) / 0.5))
     assert c2.linear.x == pytest.approx(1.0)              # teleop clamped to v_max
     assert c2.angular.z == pytest.approx(1.0 * math.tan(math.atan(0.5 * 0.4 / 2.0)) / 0.5)
-    end = time.monotonic() + 1.0
-    while time.monotonic() < end:                         # teleop goes silent
+    # teleop goes silent: the relay stops (after teleop_timeout on its clock; a loaded
+    # machine may deliver queued commands late, so wait for the stop with a deadline)
+    # and stays stopped while the path leader drives on
+    end = time.monotonic() + 30.0
+    while time.monotonic() < end and cmds['l2'][-1].twist.linear.x != 0.0:
         tick()
-    assert cmds['l2'][-1].twist.linear.x == 0.0 and cmds['l1'][-1].twist.linear.x == 0.5
+    assert cmds['l2'][-1].twist.linear.x == 0.0, 'the teleop relay did not stop'
+    mark = len(cmds['l2'])
+    end = time.monotonic() + 1.0
+    while time.monotonic() < end:
+        tick()
+    assert len(cmds['l2']) > mark and all(c.twist.linear.x == 0.0 for c in cmds['l2'][mark:])
+    assert cmds['l1'][-1].twist.linear.x == 0.5

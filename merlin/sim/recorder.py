@@ -96,6 +96,10 @@ class Recorder(Node):
                 self.observed.stamp.sec, self.observed.stamp.nanosec = divmod(p, 1_000_000_000)
                 self.observed_pub.publish(self.observed)
 
+    def started_at(self):
+        """Wall time (``time.monotonic``) of the first ``/clock``, or ``None`` before it."""
+        return self._wall0
+
     def wall_elapsed(self):
         return 0.0 if self._wall0 is None else self._wall_last - self._wall0
 

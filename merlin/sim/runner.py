@@ -23,6 +23,7 @@ import argparse
 import json
 import os
 from pathlib import Path
+import shutil
 import signal
 import subprocess
 import sys
@@ -61,6 +62,16 @@ def parse_args(argv):
     ap.add_argument('--keep-going', action='store_true',
                     help='fault tests: a node process that exits is reported (summary key '
                          '"exited") and the run goes on; default: the run fails at once')
+    ap.add_argument('--hosts', action='store_true',
+                    help="each robot's nodes in a network namespace of their own, the sim, "
+                         'leader or target and monitor in a station namespace, linked by a '
+                         'bridge; DDS over UDP multicast between them, as across a network '
+                         '(needs root; docs/reliability.md)')
+    ap.add_argument('--discovery-server', action='store_true',
+                    help='with --hosts: Fast DDS discovery server in a namespace of its own '
+                         '(ROS_DISCOVERY_SERVER) instead of multicast discovery')
+    ap.add_argument('--discovery-backup', action='store_true',
+                    help='with --discovery-server: a second, backup server in another namespace')
     ap.add_argument('--offline', action='store_true',
                     help='run the offline simulator instead of ROS nodes')
     ap.add_argument('--no-record', action='store_true', help='do not write the MCAP bag')
@@ -93,14 +104,21 @@ def run_offline(scn, args, out):
 class Processes:
     """The scenario's node processes; all are stopped on exit, whatever happens."""
 
-    def __init__(self, out):
+    def __init__(self, out, network=None, station=()):
         self.out = out
         self.procs = []
+        self.network = network          # --hosts: a merlin.sim.hosts.Network
+        self.station = station
 
     def start(self, spec, params_file):
         cmd = [sys.executable, '-m', 'merlin', spec.executable] + spec.ros_args(params_file)
         label = spec.label or ((spec.namespace.strip('/') + '_' if spec.namespace else '')
                                + spec.name)
+        if self.network is not None:
+            from merlin.sim.hosts import placement
+            host = placement(spec, self.station)
+            self.network.host(host).nodes.append(label)
+            cmd = self.network.wrap(cmd, host)
         logf = open(self.out / 'logs' / f'{label}.log', 'w')
         # the node stops if this runner dies (merlin.cli.die_with_parent)
         env = dict(os.environ, MERLIN_PARENT_PID=str(os.getpid()))
@@ -214,6 +232,103 @@ def dds_environment(out, processes):
     return path
 
 
+HOSTS_PROFILE = """<?xml version="1.0" encoding="UTF-8"?>
+<!-- Written by merlin scenario for its hosts option.  Every host is a network namespace of
+     its own: UDP only (no shared memory, which would pass the network by),
+     discovery by multicast on the run's bridge, or by the discovery server
+     that ROS_DISCOVERY_SERVER names. -->
+<dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <profiles>
+    <transport_descriptors>
+      <transport_descriptor>
+        <transport_id>merlin_udp</transport_id>
+        <type>UDPv4</type>
+      </transport_descriptor>
+    </transport_descriptors>
+    <participant profile_name="merlin_hosts" is_default_profile="true">
+      <rtps>
+        <userTransports>
+          <transport_id>merlin_udp</transport_id>
+        </userTransports>
+        <useBuiltinTransports>false</useBuiltinTransports>
+      </rtps>
+    </participant>
+  </profiles>
+</dds>
+"""
+
+
+def hosts_network(scn, specs, args, out):
+    """
+    ``--hosts``: build the namespaces (station, each robot, discovery servers) and the DDS setup.
+
+    Replaces the localhost profile and ``ROS_AUTOMATIC_DISCOVERY_RANGE``
+    of every process (this one included: the recorder runs in the station).
+    """
+    from merlin.sim.hosts import Network, placement
+    station = scn.controller.STATION
+    robots = []
+    for spec in specs:
+        h = placement(spec, station)
+        if h != 'station' and h not in robots:
+            robots.append(h)
+    servers = ['discovery'] + (['discovery_backup'] if args.discovery_backup else []) \
+        if args.discovery_server else []
+    net = Network(['station'] + robots + servers).create()
+    path = (out / 'fastdds_profile.xml').resolve()
+    path.write_text(HOSTS_PROFILE)
+    os.environ['FASTRTPS_DEFAULT_PROFILES_FILE'] = str(path)
+    os.environ.pop('FASTDDS_DEFAULT_PROFILES_FILE', None)
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'SUBNET'
+    os.environ.pop('ROS_STATIC_PEERS', None)
+    os.environ.pop('ROS_LOCALHOST_ONLY', None)
+    os.environ.pop('ROS_DISCOVERY_SERVER', None)
+    return net, servers
+
+
+def discovery_figures(args, rec, t_first, traffic):
+    """
+    How long discovery took and what it sent: from the first node's start to the sim's first step.
+
+    The sim starts stepping once every subscriber it expects has matched, so
+    ``time_s`` is the fleet's discovery time (and the processes' start-up);
+    ``frames``/``bytes`` are what the hosts sent into the bridge meanwhile,
+    ``*_total`` the whole run's (``--hosts`` only).
+    """
+    t0 = rec.started_at()
+    out = {'mode': 'localhost' if not args.hosts else
+           'server' if args.discovery_server else 'multicast',
+           'servers': (2 if args.discovery_backup else 1) if args.discovery_server else 0,
+           'time_s': (t0 - t_first) if t0 else None}
+    if args.hosts:
+        setup = traffic.get('setup', (0, 0))
+        disc = traffic.get('discovered', traffic.get('end', setup))
+        end = traffic.get('end', disc)
+        out.update(frames=disc[0] - setup[0], bytes=disc[1] - setup[1],
+                   frames_total=end[0] - setup[0], bytes_total=end[1] - setup[1])
+    return out
+
+
+def start_servers(net, servers, out):
+    """Start the discovery servers (server i has id i) and point every process at them."""
+    from merlin.sim.hosts import SERVER_PORT
+    procs = []
+    for i, label in enumerate(servers):
+        addr = net.host(label).address
+        logf = open(out / 'logs' / f'{label}.log', 'w')
+        exe = shutil.which('fast-discovery-server') or str(
+            Path(sys.executable).with_name('fast-discovery-server'))
+        cmd = net.wrap([exe, '-i', str(i), '-l', addr,
+                        '-p', str(SERVER_PORT)], label)
+        net.host(label).nodes.append(label)
+        procs.append((label, subprocess.Popen(cmd, stdout=logf, stderr=subprocess.STDOUT,
+                                              stdin=subprocess.DEVNULL,
+                                              start_new_session=True), logf))
+    os.environ['ROS_DISCOVERY_SERVER'] = ';'.join(
+        f'{net.host(label).address}:{SERVER_PORT}' for label in servers)
+    return procs
+
+
 def run_ros(scn, args, out):
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
@@ -235,12 +350,21 @@ def run_ros(scn, args, out):
                             group_buffers=args.group_buffers, lockstep=not args.free_run,
                             compose=args.compose, executor=args.executor,
                             observers=('/scenario_recorder',) if record else ())
-    dds_environment(out, len(specs) + 1)
-    rclpy.init(args=[])
-    procs = Processes(out)
+    net = None
+    if args.hosts:
+        net, servers = hosts_network(scn, specs, args, out)
+    else:
+        dds_environment(out, len(specs) + 1)
+    procs = Processes(out, net, plug.STATION)
     rec = None
     done = False
+    traffic = {}
     try:
+        if net is not None:
+            procs.procs += start_servers(net, servers, out)
+            net.enter('station')               # the recorder is on the ground station
+            traffic['setup'] = net.traffic()
+        rclpy.init(args=[])
         rec = Recorder(plug.recorded_topics(scn), plug.station_topics(scn), scn.ts,
                        out / 'bag' if record else None)
         ex = SingleThreadedExecutor()
@@ -248,6 +372,7 @@ def run_ros(scn, args, out):
         # the station (the sim's process) starts last, once the recorder hears every
         # other node's topics: a reader that matches late misses the first messages
         station = specs[0]
+        t_first = time.monotonic()
         for spec in specs[1:]:
             procs.start(spec, scn.params_file)
         if record:
@@ -259,7 +384,8 @@ def run_ros(scn, args, out):
             if waiting:
                 log(args.quiet, f'[scenario] recording starts without publishers on {waiting}')
         procs.start(station, scn.params_file)
-        log(args.quiet, f'[scenario] {scn.name}: {len(specs)} processes, logs in {out / "logs"}')
+        log(args.quiet, f'[scenario] {scn.name}: {len(specs)} processes, logs in {out / "logs"}'
+            + (f', {len(net.hosts)} hosts' if net is not None else ''))
         t_wall0 = time.monotonic()
         last = 0.0
         exited = {}
@@ -275,6 +401,8 @@ def run_ros(scn, args, out):
             now = time.monotonic()
             if now - t_wall0 > args.timeout:
                 raise RuntimeError(f'timed out after {args.timeout} s wall at t = {rec.t:.2f} s')
+            if net is not None and 'discovered' not in traffic and rec.started_at():
+                traffic['discovered'] = net.traffic()      # the sim's first step is out
             if now - last >= 1.0:
                 last = now
                 rtf = rec.real_time_factor()
@@ -295,6 +423,8 @@ def run_ros(scn, args, out):
                 rec.counts().get(t, 0) < steps for t in plug.per_step_topics(scn)):
             ex.spin_once(timeout_sec=0.05)
         usage = procs.usage()
+        if net is not None:
+            traffic['end'] = net.traffic()
         done = True
     finally:
         # after a failure a node may be stopped or hung: do not wait long for it
@@ -303,6 +433,8 @@ def run_ros(scn, args, out):
             rec.close()
             rec.destroy_node()
         rclpy.try_shutdown()
+        if net is not None:
+            net.close()
     if not summary_file.is_file():
         raise RuntimeError('the monitor wrote no summary:\n' + procs.tail('monitor'))
     summary = json.loads(summary_file.read_text())
@@ -313,6 +445,9 @@ def run_ros(scn, args, out):
     summary['peak_rss_mb'] = {k: v[0] for k, v in usage.items()}
     summary['cpu_seconds'] = {k: v[1] for k, v in usage.items()}
     summary['recorded'] = rec.counts() if record else {}
+    summary['discovery'] = discovery_figures(args, rec, t_first, traffic)
+    if net is not None:
+        summary['hosts'] = net.describe()
     if record:
         summary['bag'] = str(out / 'bag')
         if hasattr(plug, 'add_from_bag'):       # what only the recording holds
@@ -382,9 +517,21 @@ def main(args=None):
                                   'followers and delay buffers)')
         if a.rate < 0 or (a.free_run and not a.rate > 0):
             raise S.ScenarioError(f'--rate {a.rate} must be >= 0, and > 0 with --free-run')
+        if (a.discovery_server or a.discovery_backup) and not a.hosts:
+            raise S.ScenarioError('--discovery-server and --discovery-backup need --hosts')
+        if a.discovery_backup and not a.discovery_server:
+            raise S.ScenarioError('--discovery-backup needs --discovery-server')
+        if a.hosts and (a.compose or a.group_buffers):
+            raise S.ScenarioError('--hosts runs one process per node, each on its host: it '
+                                  'does not combine with --compose or --group-buffers')
         plug.check(scn)
         if not a.offline and getattr(scn, 'offline_only', None):
             raise S.ScenarioError(f'{scn.name}: {scn.offline_only}')
+        if a.hosts and not a.offline:
+            from merlin.sim.hosts import missing_privileges
+            why = missing_privileges()
+            if why:
+                raise S.ScenarioError(why)
     except S.ScenarioError as exc:
         sys.stderr.write(f'merlin scenario: {exc}\n')
         return 2
