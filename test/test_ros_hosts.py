@@ -28,7 +28,7 @@ from merlin.sim import hosts as H
 import pytest
 
 from rosutil import alive
-from test_ros_convoy import assert_equal_summaries, offline
+from test_ros_convoy import assert_clear_and_spread, assert_equal_summaries, offline
 from test_ros_lockstep import assert_exact, Run, sim_counts
 
 rclpy = pytest.importorskip('rclpy')
@@ -151,6 +151,16 @@ def test_v_formation_across_namespaces_in_real_time_holds_the_formation(tmp_path
         assert abs(g['rho_mean'] - w['rho_mean']) <= RHO_TOL, run.explain(f'{f} {g} {w}')
         assert abs(g['alpha_mean'] - w['alpha_mean']) <= ALPHA_TOL, run.explain(f'{f} {g} {w}')
         assert g['samples'] >= 0.9 * w['samples'], run.explain(f'{f}: {g["samples"]} samples')
+
+
+@needs_root
+def test_convoy_across_namespaces_in_real_time_keeps_the_ring(tmp_path):
+    """Free-running 0.5x, as the convoy fault tests: clear by 0.5 m, spread within 10 deg."""
+    with Run(tmp_path, 'convoy_experiment', '--hosts', '--free-run', '--rate', '0.5',
+             '--duration', '10') as run:
+        code = run.wait(timeout=300)
+    assert code == 0, run.explain(f'merlin scenario exited with {code}')
+    assert_clear_and_spread(run, ['merlin1', 'merlin2', 'merlin3'], live=[0, 1, 2])
 
 
 def _start_and_wait_for_steps(tmp_path):
