@@ -50,6 +50,7 @@ EXECUTABLES = {
     'convoy_monitor': 'merlin_convoy.monitor_node:main',
     'convoy_plan': 'merlin_convoy.plan_cli:main',
     'camera': 'merlin_formation.camera_node:main',  # simulated camera: relative pose (3.7.3)
+    'sros2_policy': 'merlin.sros2:main',  # SROS2 policy of a scenario (docs/security.md)
 }
 
 #: The controllers ``merlin scenario`` runs (``merlin_scenario.controller`` of a
@@ -73,6 +74,7 @@ setup(
         ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE]),
         ('share/' + PACKAGE, ['package.xml']),
         ('share/' + PACKAGE + '/config', sorted(glob('config/*.yaml') + glob('config/*.json'))),
+        ('share/' + PACKAGE + '/config/sros2', sorted(glob('config/sros2/*.xml'))),
         ('share/' + PACKAGE + '/launch', sorted(glob('launch/*.launch.py'))),
         ('share/' + PACKAGE + '/docs', sorted(glob('docs/*.md'))),
     ],

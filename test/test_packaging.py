@@ -63,6 +63,9 @@ def test_share_holds_config_launch_package_xml_and_the_ament_index_entry(workspa
     assert (share / 'merlin' / 'launch' / 'scenario.launch.py').is_file()
     shipped = {p.name for p in (ROOT / 'config').glob('*.yaml')}
     assert shipped and shipped <= {p.name for p in (share / 'merlin' / 'config').glob('*.yaml')}
+    policies = {p.name for p in (ROOT / 'config' / 'sros2').glob('*.xml')}    # docs/security.md
+    assert policies == {'policy.xml', 'convoy_policy.xml'}
+    assert policies <= {p.name for p in (share / 'merlin' / 'config' / 'sros2').glob('*.xml')}
 
 
 def test_installed_executable_runs_and_finds_its_share_dir(workspace):
@@ -147,7 +150,8 @@ def test_setup_py_does_not_require_the_ros_wheels():
 
 def test_the_executable_list_holds_the_programs_the_docs_use():
     assert {'follower', 'delay_buffer', 'sim', 'leader', 'monitor', 'scenario', 'tune', 'echo',
-            'bridge', 'robot_emulator', 'hil', 'param', 'topic'} <= set(EXECUTABLES)
+            'bridge', 'robot_emulator', 'hil', 'param', 'topic',
+            'sros2_policy'} <= set(EXECUTABLES)
 
 
 def _system_path():
