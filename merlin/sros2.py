@@ -29,7 +29,10 @@ even start under ``Enforce``, since DDS refuses to create a reader or
 writer that the permissions do not grant.
 
 ``merlin sros2_policy SCENARIO --commands`` prints instead each node's
-``ros2 run merlin ...`` line (the runner's arguments) with its ``--enclave``.
+``ros2 run merlin ...`` line (the runner's arguments) with its ``--enclave``;
+``merlin sros2_policy --robot merlin2 --leader merlin1`` writes the enclave
+of one real robot (the nodes of ``launch/robot.launch.py``: bridge, delay
+buffer, follower).
 
 Pure: no rclpy, no lxml; the XML is written with the standard library.
 """
@@ -187,6 +190,12 @@ INTERFACES = {
         E('pub', 'radius'),
         E('sub', 'tick', _lockstep, '`lockstep`'),
     ),
+    'bridge': (                         # a real robot's link (launch/robot.launch.py)
+        E('pub', 'odom'),
+        E('pub', '/diagnostics'),
+        E('sub', 'cmd_vel'),
+        E('sub', 'estop'),
+    ),
     'convoy_monitor': (
         E('sub', '/{x}/odom', each=_robots, note='per robot of `robots`'),
         E('sub', '/{x}/cmd_vel', each=_robots, note='per robot of `robots`'),
@@ -198,7 +207,8 @@ INTERFACES = {
 }
 del E
 
-#: executable -> its parameter table (``module:attribute``; the defaults of the conditions).
+#: executable -> its parameter table (``module:attribute``): the defaults the conditions
+#: read.  An executable whose topics depend on no parameter needs none (``bridge``).
 PARAM_TABLES = {
     'sim': 'merlin.sim.params:SIM',
     'leader': 'merlin_formation.params:LEADER',
@@ -271,8 +281,7 @@ def resolve(name, namespace, node, remappings=()):
 
 def _table(executable):
     if executable not in PARAM_TABLES:
-        raise PolicyError(f"no parameter table for executable '{executable}' "
-                          f"(known: {', '.join(sorted(PARAM_TABLES))})")
+        return ()
     module, attr = PARAM_TABLES[executable].split(':')
     return getattr(importlib.import_module(module), attr)
 
@@ -371,6 +380,35 @@ def interfaces(scn, specs=None):
     return nodes + [operator_interface(nodes)]
 
 
+def robot_specs(robot, leader, delay=True):
+    """Return the node specs of one real robot (``launch/robot.launch.py``): bridge, follower."""
+    from merlin_formation.scenario import robot_specs as specs
+    try:
+        return specs(robot, leader, delay)
+    except ValueError as exc:
+        raise PolicyError(str(exc)) from None
+
+
+def robot_interfaces(robot, leader, delay=True, params_file=None, bridge_params_file=None):
+    """
+    Every node of one real robot, as ``launch/robot.launch.py`` starts it, in its enclave.
+
+    The files default to the launch file's (``merlin_experiment.yaml``,
+    ``bridge_example.yaml``); the robot's enclave is ``/merlin/<robot>``.
+    """
+    from merlin.sim.scenario import config_dir
+    files = {'bridge': Path(bridge_params_file or config_dir() / 'bridge_example.yaml'),
+             '': Path(params_file or config_dir() / 'merlin_experiment.yaml')}
+    docs = {}
+    for k, f in files.items():
+        if not f.is_file():
+            raise PolicyError(f'params file {f} does not exist')
+        docs[k] = yaml.safe_load(f.read_text()) or {}
+    name = str(robot).strip('/')
+    return [interface(s, docs['bridge' if s.executable == 'bridge' else ''], [name])
+            for s in robot_specs(robot, leader, delay)]
+
+
 def _topics(profile, names, **attrs):
     if names:
         el = ET.SubElement(profile, 'topics', attrs)
@@ -407,18 +445,33 @@ def policy_element(nodes):
     return policy
 
 
-def policy_xml(scn):
-    """Return the policy file of scenario ``scn`` as text (what ``merlin sros2_policy`` writes)."""
-    nodes = interfaces(scn)
+def _xml(nodes, what, command, enclaves):
     root = policy_element(nodes)
     ET.indent(root, space='  ')
-    head = ('<?xml version="1.0" encoding="UTF-8"?>\n'
-            f'<!-- SROS2 policy of scenario {scn.name}: written by '
-            f'`merlin sros2_policy {scn.name}`, do not edit.\n'
-            '     One enclave per robot (its controller, delay buffers, camera), one per shared\n'
-            '     node of the station, one for merlin param.  docs/security.md says how to\n'
-            '     make the keystore and the permission files from it. -->\n')
-    return head + ET.tostring(root, encoding='unicode') + '\n'
+    comment = (f'SROS2 policy of {what}: written by {command}, do not edit.\n'
+               f'     {enclaves}  docs/security.md says how to\n'
+               '     make the keystore and the permission files from it.')
+    while '--' in comment:          # not allowed in an XML comment (a file name may hold it)
+        comment = comment.replace('--', '-_')
+    return ('<?xml version="1.0" encoding="UTF-8"?>\n'
+            f'<!-- {comment} -->\n' + ET.tostring(root, encoding='unicode') + '\n')
+
+
+def policy_xml(scn):
+    """Return the policy file of scenario ``scn`` as text (what ``merlin sros2_policy`` writes)."""
+    return _xml(interfaces(scn), f'scenario {scn.name}', f'`merlin sros2_policy {scn.name}`',
+                'One enclave per robot (its controller, delay buffers, camera), one per shared\n'
+                '     node of the station, one for merlin param.')
+
+
+def robot_policy_xml(robot, leader, delay=True, params_file=None, bridge_params_file=None):
+    """Return the policy of one real robot's enclave (``merlin sros2_policy --robot``)."""
+    nodes = robot_interfaces(robot, leader, delay, params_file, bridge_params_file)
+    # an XML comment may not hold a double hyphen: the options are named, not quoted
+    command = f'merlin sros2_policy (robot {robot}, leader {leader}' + (
+        ')' if delay else ', no delay buffer)')
+    return _xml(nodes, f'robot {robot} (launch/robot.launch.py)', command,
+                f"The enclave {nodes[0].enclave}: {', '.join(n.name for n in nodes)}.")
 
 
 def read_policy(text):
@@ -453,7 +506,16 @@ def read_policy(text):
 def parse_args(argv):
     ap = argparse.ArgumentParser(prog='merlin sros2_policy',
                                  description=__doc__.strip().split('\n\n')[0])
-    ap.add_argument('scenario', help='shipped scenario name or a YAML file')
+    ap.add_argument('scenario', nargs='?', help='shipped scenario name or a YAML file')
+    ap.add_argument('--robot', help='instead: the enclave of one real robot, the nodes of '
+                    'launch/robot.launch.py (bridge, delay buffer, follower)')
+    ap.add_argument('--leader', help='with --robot: the robot it follows')
+    ap.add_argument('--no-delay', action='store_true', help='with --robot: no delay buffer '
+                    '(robot.launch.py delay:=false)')
+    ap.add_argument('--params-file', help='with --robot: of the follower and delay buffer '
+                    '(default: config/merlin_experiment.yaml)')
+    ap.add_argument('--bridge-params-file', help='with --robot: of the bridge (default: '
+                    'config/bridge_example.yaml)')
     ap.add_argument('--out', help='write the policy to this file (default: stdout)')
     ap.add_argument('--commands', action='store_true',
                     help="print each node's `ros2 run merlin` line with its --enclave instead")
@@ -483,7 +545,16 @@ def main(args=None):
         argv = argv[:argv.index('--ros-args')]
     a = parse_args(argv)
     from merlin.sim import scenario as S
+    if (a.scenario is None) == (a.robot is None) or (a.robot is None) != (a.leader is None) \
+            or (a.robot is not None and a.commands):
+        sys.stderr.write('merlin sros2_policy: give a SCENARIO, or --robot NAME --leader NAME '
+                         '(without --commands: robot.launch.py starts those nodes)\n')
+        return 2
     try:
+        if a.robot is not None:
+            text = robot_policy_xml(a.robot, a.leader, not a.no_delay, a.params_file,
+                                    a.bridge_params_file)
+            return _write(text, a.out)
         scn = S.load(a.scenario)
         text = policy_xml(scn)
         if a.commands:
@@ -492,10 +563,14 @@ def main(args=None):
     except (S.ScenarioError, PolicyError) as exc:
         sys.stderr.write(f'merlin sros2_policy: {exc}\n')
         return 2
-    if a.out:
-        Path(a.out).parent.mkdir(parents=True, exist_ok=True)
-        Path(a.out).write_text(text)
-        sys.stderr.write(f'merlin sros2_policy: wrote {a.out}\n')
+    return _write(text, a.out)
+
+
+def _write(text, out):
+    if out:
+        Path(out).parent.mkdir(parents=True, exist_ok=True)
+        Path(out).write_text(text)
+        sys.stderr.write(f'merlin sros2_policy: wrote {out}\n')
     else:
         sys.stdout.write(text)
     return 0

@@ -11,14 +11,17 @@ executable publishes and subscribes to.  Checked here:
   enclave may publish ``rt/<i>/cmd_vel``;
 * against the live ROS graph (``ros``): every node of ``v_formation``,
   ``convoy_experiment`` and ``visual_tracking`` (cameras) started as the
-  runner starts it (lockstep, one process per node); each node's publishers, subscriptions, services and
-  clients equal exactly what its enclave's profile grants, and the
-  operator enclave (``merlin param``) may call exactly the parameter
-  services the nodes serve.
+  runner starts it (lockstep, one process per node), and the nodes of one
+  real robot as ``launch/robot.launch.py`` starts them (bridge, delay
+  buffer, follower); each node's publishers, subscriptions, services and
+  clients equal exactly what its enclave's profile grants, and the operator
+  enclave (``merlin param``) may call exactly the parameter services the
+  nodes serve.
 
 DDS security itself cannot run here: the Fast DDS of the PyPI wheels has no
 security plugins (docs/security.md says how that was checked).
 """
+import dataclasses
 import importlib.util
 from pathlib import Path
 import shlex
@@ -86,9 +89,44 @@ def test_command_refuses_what_it_cannot_cover(tmp_path, capsys):
     grouped = scn.controller.node_specs(scn, group_buffers=2)
     with pytest.raises(sros2.PolicyError, match='2 nodes in one process'):
         sros2.interfaces(scn, grouped)
-    bridge = S.NodeSpec('bridge', 'bridge', '/merlin2')
-    with pytest.raises(sros2.PolicyError, match="executable 'bridge' has no row"):
-        sros2.interfaces(scn, [bridge])
+    emulator = S.NodeSpec('robot_emulator', 'robot_emulator', '/merlin2')
+    with pytest.raises(sros2.PolicyError, match="executable 'robot_emulator' has no row"):
+        sros2.interfaces(scn, [emulator])
+
+
+@pytest.mark.parametrize('delay', [True, False])
+def test_a_real_robots_policy_is_its_enclave_alone(delay, tmp_path, capsys):
+    etree, xsd = _schema('policy.xsd')
+    args = ['sros2_policy', '--robot', 'merlin2', '--leader', 'merlin1']
+    assert sros2.main(args + ([] if delay else ['--no-delay'])) == 0
+    text = capsys.readouterr().out
+    xsd.assertValid(etree.fromstring(text.encode()))
+    g = grants(text)
+    assert set(g) == {'/merlin2/bridge', '/merlin2/follower'} | (
+        {'/merlin2/delay_buffer'} if delay else set())
+    assert {e for e, _ in g.values()} == {'/merlin/merlin2'}
+    assert [f for f, (_, k) in g.items() if '/merlin2/cmd_vel' in k['publish']] == \
+        ['/merlin2/follower']
+    assert [f for f, (_, k) in g.items() if '/merlin2/cmd_vel' in k['subscribe']] == \
+        ['/merlin2/bridge']
+    assert g['/merlin2/bridge'][1]['publish'] >= {'/merlin2/odom'}
+    lead = g['/merlin2/delay_buffer' if delay else '/merlin2/follower'][1]['subscribe']
+    assert '/merlin1/odom' in lead
+    # no lockstep and wall time on a robot: no acks, no clock
+    assert not any('lockstep' in t or t == '/clock' for _, k in g.values()
+                   for t in k['publish'] | k['subscribe'])
+    assert sros2.main(['sros2_policy', '--robot', 'merlin2']) == 2
+    assert sros2.main(['sros2_policy', 'v_formation', '--robot', 'merlin2',
+                       '--leader', 'merlin1']) == 2
+    assert sros2.main(args[:3] + ['--leader', 'merlin2']) == 2
+    assert 'cannot follow itself' in capsys.readouterr().err
+
+
+def test_a_file_name_with_a_double_hyphen_still_makes_valid_xml(tmp_path):
+    f = tmp_path / 'my--robots.yaml'
+    f.write_text((ROOT / 'config' / 'v_formation.yaml').read_text())
+    text = sros2.policy_xml(S.load(str(f)))
+    assert '/merlin2/follower' in set(grants(text))
 
 
 def _schema(name):
@@ -267,6 +305,43 @@ def test_the_comparison_names_both_directions():
     assert differences(want, {'/a/n': want['/a/n'], '/b/n': want['/b/n']}) == []
 
 
+def runner_environment(monkeypatch, out, processes):
+    """Give the node processes the runner's Fast DDS profile; restored after the test."""
+    from merlin.sim.runner import dds_environment
+    # the set before the delete makes monkeypatch restore the variables as they were
+    for var in ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE'):
+        monkeypatch.setenv(var, '')
+        monkeypatch.delenv(var)
+    (out / 'logs').mkdir(exist_ok=True)
+    dds_environment(out, processes)
+
+
+def wait_for_graph(ex, node, want, procs, ready=lambda: True, timeout=50.0):
+    """
+    Spin until ``ready()`` and the graph shows each node of ``want`` exactly; ``(live, diff)``.
+
+    Every node creates all its endpoints in its constructor, before it spins, so
+    once the graph equals ``want`` nothing more comes; a node that uses more
+    than its profile never gets there and ``diff`` names what differs.
+    """
+    end = time.monotonic() + timeout
+    live, diff = {}, ['not read yet']
+    while time.monotonic() < end and not procs.dead():
+        ex.spin_once(timeout_sec=0.05)
+        if not ready():
+            continue
+        live = {fqn: live_interface(node, fqn) for fqn in want}
+        diff = differences(want, live)
+        if not diff:
+            break
+    return live, diff
+
+
+def log_tails(procs):
+    for label, _, _ in procs.procs:
+        print(f'--- log of {label} (last lines) ---\n{procs.tail(label)}')
+
+
 @pytest.mark.ros
 @pytest.mark.parametrize('name', sorted(SHIPPED) + ['visual_tracking'])
 def test_live_graph_is_exactly_what_the_policy_grants(name, tmp_path, monkeypatch):
@@ -274,17 +349,11 @@ def test_live_graph_is_exactly_what_the_policy_grants(name, tmp_path, monkeypatc
     from rclpy.executors import SingleThreadedExecutor
     from rosgraph_msgs.msg import Clock
 
-    from merlin.sim.runner import dds_environment, Processes
+    from merlin.sim.runner import Processes
     scn = S.load(name)
     policy = grants(SHIPPED[name].read_text() if name in SHIPPED else sros2.policy_xml(scn))
     specs = sros2.scenario_specs(scn)           # as the runner's, without its recorder
-    (tmp_path / 'logs').mkdir()
-    # the runner's Fast DDS profile (discovery of every process on localhost); the set
-    # before the delete makes monkeypatch restore the variables as they were
-    for var in ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE'):
-        monkeypatch.setenv(var, '')
-        monkeypatch.delenv(var)
-    dds_environment(tmp_path, len(specs) + 1)
+    runner_environment(monkeypatch, tmp_path, len(specs) + 1)
     params_file = scn.controller.params_file(scn, tmp_path)
     procs = Processes(tmp_path)
     rclpy.init()
@@ -308,16 +377,8 @@ def test_live_graph_is_exactly_what_the_policy_grants(name, tmp_path, monkeypatc
         # every node has finished building itself once the lockstep clock advanced (the sim
         # steps only when every controller answered, every source acked, every observer
         # reported); then the graph must show each node's endpoints completely
-        end = time.monotonic() + 50.0
-        live, diff = {}, ['not read yet']
-        while time.monotonic() < end and not procs.dead():
-            ex.spin_once(timeout_sec=0.05)
-            if not clock or max(clock) < 2 * scn.ts - 1e-9:
-                continue
-            live = {fqn: live_interface(me, fqn) for fqn in want}
-            diff = differences(want, live)
-            if not diff:
-                break
+        live, diff = wait_for_graph(ex, me, want, procs,
+                                    lambda: bool(clock) and max(clock) >= 2 * scn.ts - 1e-9)
         assert not procs.dead(), f'node processes exited: {procs.dead()}'
         assert clock and max(clock) >= 2 * scn.ts - 1e-9, \
             f'the lockstep clock did not advance within 50 s (newest {clock[-1:]})'
@@ -346,5 +407,52 @@ def test_live_graph_is_exactly_what_the_policy_grants(name, tmp_path, monkeypatc
         rclpy.try_shutdown()
         procs.stop(grace=5.0)
         if not ok:
-            for label, _, _ in procs.procs:
-                print(f'--- log of {label} (last lines) ---\n{procs.tail(label)}')
+            log_tails(procs)
+
+
+@pytest.mark.ros
+def test_live_graph_of_a_real_robot_is_exactly_its_enclave(tmp_path, monkeypatch):
+    # the nodes of launch/robot.launch.py (wall time, no lockstep), the bridge on a free
+    # local port with no robot behind it
+    rclpy = pytest.importorskip('rclpy')
+    from rclpy.executors import SingleThreadedExecutor
+
+    from merlin.sim.runner import Processes
+    from merlin.sim.scenario import config_dir
+    policy = grants(sros2.robot_policy_xml('merlin2', 'merlin1'))
+    specs = sros2.robot_specs('merlin2', 'merlin1')
+    runner_environment(monkeypatch, tmp_path, len(specs) + 1)
+    procs = Processes(tmp_path)
+    rclpy.init()
+    ex = SingleThreadedExecutor()
+    ok = False
+    try:
+        me = rclpy.create_node('sros2_probe')
+        ex.add_node(me)
+        for spec in specs:
+            if spec.executable == 'bridge':
+                spec = dataclasses.replace(spec, parameters=spec.parameters + (
+                    ('bind_address', '127.0.0.1'), ('bind_port', 0)))
+                procs.start(spec, config_dir() / 'bridge_example.yaml')
+            else:
+                procs.start(spec, config_dir() / 'merlin_experiment.yaml')
+        want = {fqn: expected_live(k) for fqn, (_, k) in policy.items()}
+        assert set(want) == {'/merlin2/bridge', '/merlin2/delay_buffer', '/merlin2/follower'}
+        live, diff = wait_for_graph(ex, me, want, procs)
+        assert not procs.dead(), f'node processes exited: {procs.dead()}'
+        assert not diff, '\n'.join(diff)
+        assert {e for e, _ in policy.values()} == {'/merlin/merlin2'}
+        assert live['/merlin2/bridge']['subscribe'] >= {'/merlin2/cmd_vel'}
+        assert live['/merlin2/bridge']['publish'] >= {'/merlin2/odom'}
+        pubs = {(i.node_namespace.rstrip('/') + '/' + i.node_name)
+                for i in me.get_publishers_info_by_topic('/merlin2/cmd_vel')}
+        assert pubs == {'/merlin2/follower'}
+        ok = True
+    finally:
+        for n in ex.get_nodes():
+            n.destroy_node()
+        ex.shutdown()
+        rclpy.try_shutdown()
+        procs.stop(grace=5.0)
+        if not ok:
+            log_tails(procs)
