@@ -139,7 +139,7 @@ INTERFACES = {
         E('pub', 'formation/values'),
         E('pub', '/diagnostics'),
         E('pub', '/formation_markers'),
-        E('pub', '/tf', note='where tf2_msgs is importable: on a ROS install, not on PyPI'),
+        E('pub', '/tf', note='where tf2_msgs is importable: a ROS install'),
         E('sub', 'odom'),
         E('sub', 'leader/odom', lambda v: not _relative(v), '`source: leader`'),
         E('sub', 'leader/odom', lambda v: not _relative(v) and _lockstep(v)
@@ -181,9 +181,9 @@ INTERFACES = {
         E('sub', 'odom'),
         E('sub', 'target/odom'),
         E('sub', 'target/radius'),
-        E('sub', '/{x}/odom', each=_neighbours, note='per ring neighbour (`ahead`, `behind`)'),
+        E('sub', '/{x}/odom', each=_neighbours, note='per ring neighbour, `ahead` and `behind`'),
         E('sub', '/{x}/convoy/gamma', each=_neighbours,
-          note='per ring neighbour (`ahead`, `behind`)'),
+          note='per ring neighbour, `ahead` and `behind`'),
     ),
     'target': (
         E('pub', 'odom'),
@@ -206,6 +206,28 @@ INTERFACES = {
     ),
 }
 del E
+
+
+def interfaces_table():
+    """
+    Return :data:`INTERFACES` as a markdown table (docs/security.md holds it, a test checks).
+
+    Names as in the code (relative ones resolve in the node's namespace,
+    after its remappings); each conditional row says when, and ``{x}``
+    what it is repeated for.
+    """
+    def cell(rows):
+        out = []
+        for r in rows:
+            name = f'`{r.name}`' + (f' + `{r.suffix}`' if r.suffix else '')
+            out.append(name + (f' ({r.note})' if r.note else ''))
+        return '<br>'.join(out) or '-'
+    lines = ['| executable | publishes | subscribes to |', '|---|---|---|']
+    for exe, rows in INTERFACES.items():
+        lines.append(f'| `{exe}` | {cell(r for r in rows if r.kind == "pub")} | '
+                     f'{cell(r for r in rows if r.kind == "sub")} |')
+    return '\n'.join(lines) + '\n'
+
 
 #: executable -> its parameter table (``module:attribute``): the defaults the conditions
 #: read.  An executable whose topics depend on no parameter needs none (``bridge``).

@@ -213,6 +213,11 @@ def test_only_the_own_controller_may_publish_a_robots_cmd_vel(name):
                 assert f'/{other}/cmd_vel' not in k['publish'] | k['subscribe'], (fqn, other)
 
 
+def test_the_docs_hold_the_current_table_of_topics():
+    assert sros2.interfaces_table() in (ROOT / 'docs' / 'security.md').read_text(), (
+        'docs/security.md: paste merlin.sros2.interfaces_table() over the old table')
+
+
 def test_names_resolve_as_rcl_resolves_them():
     assert sros2.expand('cmd_vel', '/merlin2', 'follower') == '/merlin2/cmd_vel'
     assert sros2.expand('/clock', '/merlin2', 'follower') == '/clock'
