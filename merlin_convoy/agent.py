@@ -16,7 +16,13 @@ code:
   rule: data of step ``k - 1`` or older, so a ring cannot deadlock), and at
   step 0 the neighbours' initial poses with ``gamma0``;
 * stale or missing neighbours (older than ``stale_after``): their terms are
-  dropped, so the agent holds its circle, and it says so (``status``).
+  dropped, so the agent holds its circle, and it says so (``status``);
+* bad data (docs/reliability_baddata.md): :meth:`ConvoyAgent.screen` checks a
+  message where it enters (non-finite values, a stamp beyond the receiver's
+  time plus ``future_tolerance``, rule 2) and counts the reason; inside
+  :meth:`ConvoyAgent.step` a non-finite own pose or target stops the robot,
+  and a non-finite or future neighbour message is dropped like a missing
+  one, each counted, so no NaN reaches the command.
 """
 from dataclasses import dataclass
 import math
@@ -51,6 +57,9 @@ class AgentConfig:
         each agent from its own pose and its neighbours' headings.
     gamma_star : tuple of 4 floats
         ``[k_d, k_p, K, u0]`` of the centralized law.
+    future_tolerance : float
+        A stamp later than the receiver's time by more than this [s] is
+        rejected, ``>= 0``; it must cover one step and the hosts' clock offset.
 
     """
 
@@ -61,9 +70,13 @@ class AgentConfig:
     ts: float = 0.01
     mode: str = 'decentralized'
     gamma_star: Tuple[float, ...] = cen.GAMMA0_STATIC
+    future_tolerance: float = 0.2
 
     def __post_init__(self):
         P = self.params
+        if not (isinstance(self.future_tolerance, (int, float))
+                and math.isfinite(self.future_tolerance) and self.future_tolerance >= 0):
+            raise ValueError(f'future_tolerance = {self.future_tolerance!r} must be >= 0 s')
         if self.mode not in ('decentralized', 'centralized'):
             raise ValueError(f"mode = '{self.mode}' is not one of decentralized, centralized")
         object.__setattr__(self, 'gamma_star', tuple(float(g) for g in
@@ -133,7 +146,49 @@ class ConvoyAgent:
     def __init__(self, cfg):
         self.cfg = cfg
         self.gamma = (float(cfg.gamma0[0]), float(cfg.gamma0[1]))
-        self.counts = {'steps': 0, 'stale_ahead': 0, 'stale_behind': 0, 'held_nonfinite': 0}
+        self.counts = {'steps': 0, 'stale_ahead': 0, 'stale_behind': 0, 'held_nonfinite': 0,
+                       'own_nonfinite': 0, 'target_nonfinite': 0,
+                       'ahead_nonfinite': 0, 'behind_nonfinite': 0,
+                       'ahead_future': 0, 'behind_future': 0}
+
+    def screen(self, name, t, values, reference=None, newest=None):
+        """
+        Check one incoming message where it enters; return why it is rejected, or ``''``.
+
+        Parameters
+        ----------
+        name : str
+            The input, e.g. ``'own'``, ``'target'``, ``'ahead_gamma'``: the
+            reason is counted in ``counts['<name>_<reason>']``.
+        t : float
+            Its stamp [s].
+        values : iterable of float
+            Its numbers (pose, twist, set-points).
+        reference : float or None
+            The receiver's time [s] (the newest own stamp or the clock);
+            ``None``: no future check.
+        newest : float or None
+            The stamp of the newest accepted message of this input; ``None``:
+            no rule 2 check.
+
+        Returns
+        -------
+        str
+            ``'nonfinite'``, ``'future'`` (``t > reference + future_tolerance``),
+            ``'old'`` (rule 2: ``t <= newest``, duplicates included) or ``''``.
+
+        """
+        if not all(math.isfinite(x) for x in (t, *values)):
+            reason = 'nonfinite'
+        elif reference is not None and t > reference + self.cfg.future_tolerance + 1e-9:
+            reason = 'future'
+        elif newest is not None and t <= newest:
+            reason = 'old'
+        else:
+            return ''
+        key = f'{name}_{reason}'
+        self.counts[key] = self.counts.get(key, 0) + 1
+        return reason
 
     def sends(self, k):
         """Whether the agent sends its message at step ``k``."""
@@ -145,6 +200,12 @@ class ConvoyAgent:
                        float(self.cfg.gamma0[0]), float(self.cfg.gamma0[1]))
 
     def _neighbour(self, t, m, which):
+        if m is not None and not all(math.isfinite(x) for x in m):
+            self.counts[f'{which}_nonfinite'] += 1         # dropped like a missing message
+            return Neighbour(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, False), math.nan, False
+        if m is not None and m.t > t + self.cfg.future_tolerance + 1e-9:
+            self.counts[f'{which}_future'] += 1
+            return Neighbour(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, False), math.nan, False
         if m is None:
             self.counts[f'stale_{which}'] += 1
             return Neighbour(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, False), math.nan, False
@@ -173,8 +234,16 @@ class ConvoyAgent:
         -------
         StepOut
             The new set-points, to apply during the step, and why not ``ok``.
+            A non-finite ``t``, own pose or target stops the robot (``v = beta
+            = 0``, the set-points kept), counted in ``own_nonfinite`` or
+            ``target_nonfinite``.
 
         """
+        for name, numbers in (('own', (t, *own)), ('target', target)):
+            if not all(math.isfinite(x) for x in numbers):
+                self.counts[f'{name}_nonfinite'] += 1
+                return StepOut(0.0, 0.0, math.nan, f'stopped: {name} data not finite',
+                               math.nan, math.nan)
         a, age_a, ok_a = self._neighbour(t, ahead, 'ahead')
         b, age_b, ok_b = self._neighbour(t, behind, 'behind')
         if self.cfg.mode == 'centralized':

@@ -30,6 +30,15 @@ only when its inputs are complete (docs/lockstep.md): the own odometry and
 the target data of ``t_k`` and the neighbours' messages of the step that
 :func:`merlin_convoy.agent.message_step` names (an earlier step, so a ring
 never deadlocks).
+
+Bad data (docs/reliability_baddata.md): in free run every incoming message
+is screened where it enters (:meth:`merlin_convoy.agent.ConvoyAgent.screen`:
+non-finite values, stamps beyond the receiver's time plus
+``future_tolerance``, rule 2 on the own odometry, the target data and the
+neighbours' gamma; duplicated neighbour odometry) and a rejected one is
+counted (``<input>_<reason>``) and never used; a rejected own odometry
+message is not answered.  ``stamp_offset`` (free run only) injects clock
+skew: the node acts as if its clock were offset by that much.
 """
 import time
 
@@ -50,6 +59,10 @@ from rclpy.node import Node
 def configure(values, namespace):
     """Pure check of the agent parameters: the :class:`AgentConfig` or ``ValueError``."""
     cfg = P.agent_config(values)
+    m = P.merged(P.AGENT, values)
+    if m['lockstep'] and m['stamp_offset'] != 0.0:
+        raise ValueError(f"stamp_offset = {m['stamp_offset']} s with lockstep: the lockstep has "
+                         'one clock; clock skew is a free-run fault (set stamp_offset: 0)')
     own = namespace.strip('/')
     for side in ('ahead', 'behind'):
         name = str(values[side]).strip('/')
@@ -79,6 +92,9 @@ class AgentNode(Node):
         self.own_timeout = values['own_timeout']
         self.target_timeout = values['target_timeout']
         self.lockstep = values['lockstep']
+        self.stamp_offset = float(values['stamp_offset'])     # [s] injected clock skew
+        self.own_newest_t = None        # newest accepted own stamp (skewed) [s]
+        self.side = {self.ahead: 'ahead', self.behind: 'behind'}
         self.cmd = TwistStamped()               # the newest answer (lockstep: of answered_ns)
         self.stop_cmd = TwistStamped()          # the watchdog's stop, never an answer
         self.answered_ns = None
@@ -184,21 +200,49 @@ class AgentNode(Node):
         """Say once per step what a step parked for over a second (wall) waits for."""
         check_parked(self)
 
+    def reference(self):
+        """Return the receiver's time [s]: the newest own stamp or the (skewed) node clock."""
+        now = now_sec(self) + self.stamp_offset
+        return now if self.own_newest_t is None else max(now, self.own_newest_t)
+
+    @staticmethod
+    def _stamp(msg):
+        return None if msg is None else stamp_to_sec(msg.header.stamp)
+
     def on_target(self, msg):
-        self.target = msg
+        p, v = msg.pose.pose.position, msg.twist.twist.linear
+        if not self.agent.screen('target', stamp_to_sec(msg.header.stamp),
+                                 (p.x, p.y, v.x, v.y), self.reference(),
+                                 self._stamp(self.target)):
+            self.target = msg
 
     def on_radius(self, msg):
-        self.radius = msg
+        if not self.agent.screen('radius', stamp_to_sec(msg.header.stamp),
+                                 (msg.vector.x, msg.vector.y), self.reference(),
+                                 self._stamp(self.radius)):
+            self.radius = msg
 
     def on_nb_odom(self, nb, msg):
+        o = odom_to_state(msg)
+        name = f'{self.side[nb]}_odom'
+        if self.agent.screen(name, o.t, o[1:], self.reference()):
+            return
         hist = self.nb_odom[nb]
-        hist[stamp_ns(msg.header.stamp)] = msg
+        t_ns = stamp_ns(msg.header.stamp)
+        if t_ns in hist:                # a duplicate: the same stamp is kept once
+            self.agent.counts[name + '_duplicate'] = \
+                self.agent.counts.get(name + '_duplicate', 0) + 1
+            return
+        hist[t_ns] = msg
         if len(hist) > 400:
             for s in sorted(hist)[:len(hist) - 400]:
                 del hist[s]
 
     def on_nb_gamma(self, nb, msg):
-        self.nb_gamma[nb] = msg
+        if not self.agent.screen(f'{self.side[nb]}_gamma', stamp_to_sec(msg.header.stamp),
+                                 (msg.vector.x, msg.vector.y), self.reference(),
+                                 self._stamp(self.nb_gamma[nb])):
+            self.nb_gamma[nb] = msg
 
     def _message(self, nb, t):
         """
@@ -229,9 +273,14 @@ class AgentNode(Node):
         return None, False
 
     def on_own(self, msg):
+        s = odom_to_state(msg)
+        s = s._replace(t=s.t + self.stamp_offset)       # as stamped by this (maybe skewed) host
+        if self.agent.screen('own', s.t, s[1:], now_sec(self) + self.stamp_offset,
+                             self.own_newest_t):
+            return              # rejected and counted: not answered, the watchdog runs on
+        self.own_newest_t = t = s.t
         self.last_own_wall = now_sec(self)
         self.watchdog_stopped = False
-        t = stamp_to_sec(msg.header.stamp)
         if self.first_t is None:
             self.first_t = t
         tg, rd = self.target, self.radius
@@ -247,7 +296,8 @@ class AgentNode(Node):
         silent = [n for n, s in ((self.ahead, silent_a), (self.behind, silent_b)) if s]
         self.counts['silent_neighbour_steps'] += bool(silent)
         self.compute(self.k, msg, ahead, behind, tg, rd,
-                     note='; '.join(f'{n} silent: taken as a stopped car' for n in silent))
+                     note='; '.join(f'{n} silent: taken as a stopped car' for n in silent),
+                     state=s)
 
     def stop(self, own, why):
         fill_cmd(self.cmd, 0.0, 0.0, 0.0, 'base_link')
@@ -261,8 +311,8 @@ class AgentNode(Node):
         if own_watchdog(self, self.stop_cmd):
             self.counts['watchdog_stops'] += 1
 
-    def compute(self, k, own, ahead, behind, tg, rd, note=''):
-        s = odom_to_state(own)
+    def compute(self, k, own, ahead, behind, tg, rd, note='', state=None):
+        s = odom_to_state(own) if state is None else state
         p, v_c = tg.pose.pose.position, tg.twist.twist.linear
         target = target_of(p.x, p.y, v_c.x, v_c.y, rd.vector.x, rd.vector.y)
         t0 = time.perf_counter()

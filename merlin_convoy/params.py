@@ -64,6 +64,12 @@ AGENT = CONVOY_LIMITS + (
           0.0, 60.0),
     Param('target_timeout', 1.0, 'target data older than this stops the robot', 's',
           0.0, 3600.0),
+    Param('future_tolerance', _C.future_tolerance, "a stamp later than the receiver's time "
+          '(newest own odometry stamp or node clock) by more than this is rejected and counted',
+          's', 0.0, 10.0),
+    Param('stamp_offset', 0.0, 'fault injection (free run only): act as if this host clock '
+          'were offset by this much (own odometry stamps and node clock shifted); 0 on robots',
+          's', -5.0, 5.0),
 ) + LOCKSTEP
 
 #: ``target``: a virtual target following a schedule of phases.
@@ -120,7 +126,8 @@ def agent_config(values):
         return AgentConfig(params=params, gamma0=_floats('gamma0', m['gamma0'], 2),
                            comm_every=int(m['comm_every']), stale_after=float(m['stale_after']),
                            ts=float(m['ts']), mode=m['mode'],
-                           gamma_star=_floats('gamma_star', m['gamma_star'], 4))
+                           gamma_star=_floats('gamma_star', m['gamma_star'], 4),
+                           future_tolerance=float(m['future_tolerance']))
     return build(AGENT, values, make)
 
 

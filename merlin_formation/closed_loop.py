@@ -215,11 +215,11 @@ def simulate_link(link, cfg, delay, duration=FIT_END, e0=E0, twist=True, history
 
     def hear(t, s):
         if line is None:
-            fol.on_leader(measured(s))
+            fol.on_leader(measured(s), t)
             return
         line.push(t, measured(s))
         for m in line.pop_due(t):
-            fol.on_leader(m)
+            fol.on_leader(m, t)
 
     if history:
         n_hist = int(math.ceil((cfg.leader_timeout + cfg.delay_max) / ts)) + 1

@@ -31,6 +31,19 @@ Modes
     leader's inputs are constant (an arc) and nonzero during its
     manoeuvres.  ``d_rho``/``d_alpha`` are not used (as in ``p``).
 
+Bad data (docs/reliability_baddata.md)
+--------------------------------------
+Every message is checked once, where it enters (:meth:`Follower.on_leader`,
+:meth:`Follower.on_own`), and a rejected one is counted by reason and never
+reaches the law: a non-finite stamp, pose or twist (``*_nonfinite``); a
+stamp later than the receiver's time plus ``future_tolerance``
+(``*_future``, see :func:`future_stamp`); a stamp not newer than the newest
+accepted one (rule 2: ``*_dropped_old``, of which equal stamps are also
+counted in ``*_duplicate``).  A measured delay beyond ``delay_max`` is
+counted per step (``over_delay_max``) and per episode (``delay_spikes``);
+while it lasts :attr:`Follower.guarantee_holds` is false: the gains were
+certified by (3.15)/(3.23) for delays up to ``delay_max`` only.
+
 """
 from dataclasses import dataclass, field
 import math
@@ -41,6 +54,47 @@ from merlin_formation.model import (finite_errors, formation_outputs, formation_
                                     saturate, wrap, yaw_rate)
 
 MODES = ('uncompensated', 'p', 'pd', 'predictor')
+#: The fields of a :class:`~merlin_formation.model.State` that must be finite.
+STATE_FIELDS = ('t', 'x', 'y', 'theta', 'v', 'omega')
+
+
+def nonfinite_fields(state, names=STATE_FIELDS):
+    """Names of the fields of ``state`` that are not finite reals (empty = all finite)."""
+    bad = []
+    for name in names:
+        try:
+            ok = math.isfinite(getattr(state, name))
+        except TypeError:
+            ok = False
+        if not ok:
+            bad.append(name)
+    return bad
+
+
+def receiver_time(newest_own, now=None):
+    """
+    Return the receiver's time [s] that stamps are compared with (``None``: unknown).
+
+    The later of the newest accepted own odometry stamp ``newest_own`` and
+    ``now`` (the receiver's clock: the node clock, the step time in the
+    simulators); either may be ``None``.
+    """
+    times = [t for t in (newest_own, now) if t is not None]
+    return max(times) if times else None
+
+
+def future_stamp(t, reference, tolerance):
+    """
+    Whether the stamp ``t`` [s] lies beyond ``reference + tolerance`` [s].
+
+    ``reference`` is :func:`receiver_time` (``None``: nothing to compare
+    with, never future).  A stamp exactly ``tolerance`` ahead is accepted.
+    The tolerance covers the legitimate lead of a sender: in free run the
+    leader's odometry of step ``k`` may arrive before the own odometry of
+    step ``k`` (one period ``ts`` ahead), plus the clock offset of two
+    synchronised hosts.
+    """
+    return reference is not None and t > reference + tolerance + 1e-9
 
 
 def p_law(y_d, y_delayed, k):
@@ -214,6 +268,7 @@ class FollowerConfig:
     leader_timeout: float = 1.5   # [s] older leader data stops the robot
     rho_min: float = 0.3          # [m] closer than this stops the robot
     eps: float = 1e-3
+    future_tolerance: float = 0.2  # [s] stamps later than the receiver's time by more: rejected
 
     def __post_init__(self):
         errors = validate_follower(self)
@@ -224,7 +279,7 @@ class FollowerConfig:
 def validate_follower(cfg):
     """Return a list of error strings (empty = valid), each naming value and bound."""
     errors = finite_errors(cfg, ('rho_d', 'alpha_d', 'delay_max', 'leader_timeout', 'rho_min',
-                                 'eps'))
+                                 'eps', 'future_tolerance'))
     if errors:
         return errors
     if cfg.mode not in MODES:
@@ -243,6 +298,8 @@ def validate_follower(cfg):
         errors.append(f'rho_min = {cfg.rho_min} m must be > 0')
     if not 0.0 < cfg.eps < 0.5:
         errors.append(f'eps = {cfg.eps} must lie in (0, 0.5)')
+    if cfg.future_tolerance < 0.0:
+        errors.append(f'future_tolerance = {cfg.future_tolerance} s must be >= 0')
     return errors
 
 
@@ -253,7 +310,10 @@ class Follower:
     Feed it the leader's messages with :meth:`on_leader` and its own
     odometry with :meth:`on_own`; :meth:`command` returns the saturated
     inputs for the current step.  Counters in :attr:`counts` account for
-    every message not used.
+    every message not used: ``leader_nonfinite``, ``leader_future``,
+    ``leader_dropped_old`` (rule 2; ``leader_duplicate`` the equal stamps
+    among them), and the same for ``own_*``; ``over_delay_max`` (steps) and
+    ``delay_spikes`` (episodes) for delays beyond ``delay_max``.
     """
 
     def __init__(self, cfg):
@@ -261,26 +321,75 @@ class Follower:
         self.history = StateHistory(cfg.leader_timeout + 1.0)
         self.leader = None
         self.leader_previous = None   # the accepted message before self.leader (predictor)
+        self.over_delay = False       # the newest computed step's delay exceeded delay_max
         self.counts = {'leader_received': 0, 'leader_dropped_old': 0,
                        'own_received': 0, 'own_dropped_old': 0,
                        'steps': 0, 'stopped_steps': 0, 'saturated_steps': 0,
-                       'over_delay_max': 0}
+                       'over_delay_max': 0, 'delay_spikes': 0,
+                       'leader_nonfinite': 0, 'leader_future': 0, 'leader_duplicate': 0,
+                       'own_nonfinite': 0, 'own_future': 0, 'own_duplicate': 0}
 
-    def on_leader(self, state):
-        """Accept the leader message if it is the newest so far (rules 2 and 3)."""
+    @property
+    def guarantee_holds(self):
+        """
+        Whether the stability guarantee the gains were chosen for covers the newest step.
+
+        False while the measured delay exceeds ``delay_max`` in a mode whose
+        certificate (3.15)/(3.23) is for ``delay_max`` (not ``predictor``,
+        whose loop has no delay, see :func:`merlin_formation.params.certified_text`).
+        """
+        return not (self.over_delay and self.cfg.mode != 'predictor')
+
+    def reject(self, who, state, now=None):
+        """
+        Return why the message ``state`` of ``who`` (``'leader'``, ``'own'``) is rejected.
+
+        ``'nonfinite'``, ``'future'`` (beyond :func:`receiver_time` plus
+        ``future_tolerance``; the own odometry against ``now`` alone, when
+        given), ``'old'`` (rule 2: not newer than the newest accepted), or
+        ``''``; counted in ``counts['<who>_<reason>']``
+        (``'old'`` as ``<who>_dropped_old``, equal stamps also in
+        ``<who>_duplicate``).
+        """
+        if nonfinite_fields(state):
+            reason = 'nonfinite'
+        else:
+            own = self.history.newest
+            # the own odometry is checked against the clock only: it is the newest own stamp
+            ref = receiver_time(own.t if own is not None and who == 'leader' else None, now)
+            if future_stamp(state.t, ref, self.cfg.future_tolerance):
+                reason = 'future'
+            else:
+                newest = self.leader if who == 'leader' else own
+                if newest is None or state.t > newest.t:
+                    return ''
+                reason = 'old'                                # rule 2
+                if state.t == newest.t:
+                    self.counts[f'{who}_duplicate'] += 1
+        self.counts[f'{who}_dropped_old' if reason == 'old' else f'{who}_{reason}'] += 1
+        return reason
+
+    def on_leader(self, state, now=None):
+        """
+        Accept the leader message if it is valid and the newest so far (rules 2 and 3).
+
+        ``now`` [s]: the receiver's clock, see :meth:`reject`.  Returns
+        whether it was accepted.
+        """
         self.counts['leader_received'] += 1
-        if self.leader is not None and state.t <= self.leader.t:
-            self.counts['leader_dropped_old'] += 1  # rule 2
+        if self.reject('leader', state, now):
             return False
         self.leader_previous = self.leader
         self.leader = state  # rule 3: keep the newest packet
         return True
 
-    def on_own(self, state):
+    def on_own(self, state, now=None):
+        """Store the own odometry ``state`` if valid and newer (``now``: see :meth:`reject`)."""
         self.counts['own_received'] += 1
-        if not self.history.append(state):
-            self.counts['own_dropped_old'] += 1
+        if self.reject('own', state, now):
             return False
+        accepted = self.history.append(state)
+        assert accepted, state                # reject() checked that it is newer
         return True
 
     def _stop(self, now, status, **kw):
@@ -297,12 +406,18 @@ class Follower:
         now = own.t if now is None else now
         lead = self.leader
         if lead is None:
+            self.over_delay = False
             return self._stop(now, 'no_leader')
         delay = now - lead.t                                  # rule 4 [s]
         if delay > cfg.leader_timeout:
+            self.over_delay = False                           # stopped: nothing to guarantee
             return self._stop(now, 'stale', delay=delay)
-        if delay > cfg.delay_max + 1e-9:
+        over = delay > cfg.delay_max + 1e-9
+        if over:
             self.counts['over_delay_max'] += 1
+            if not self.over_delay:
+                self.counts['delay_spikes'] += 1
+        self.over_delay = over
         if cfg.mode == 'predictor':
             return self._predictor(now, own, lead, delay)
         if cfg.mode == 'uncompensated':

@@ -50,6 +50,16 @@ runs :class:`merlin_formation.relative.RelativeTracker` (rules 1-4 on the
 capture stamps, the documented target speed estimator or ``target/twist``
 with ``target_speed: topic``, stop with status
 ``target_lost`` when the newest frame holds no target).
+
+Bad data (docs/reliability_baddata.md): every leader, own, frame and twist
+message is checked where it enters the library (non-finite values, stamps
+beyond the receiver's time plus ``future_tolerance``, rule 2); a rejected
+one is counted in the ``formation`` report and never reaches ``cmd_vel``.  A
+rejected own odometry message is not answered (the watchdog stops the robot
+if no valid one follows within ``own_timeout``).  While the measured delay
+exceeds ``delay_max`` the report says ``stability_guarantee: does not hold``
+at level WARN.  ``stamp_offset`` (free run only) injects clock skew: the
+node acts as if its clock were offset by that much.
 """
 import math
 import time
@@ -85,6 +95,10 @@ def configure(values):
     cfg = P.follower_config(values)
     errors, warnings, _ = P.gain_errors(cfg)
     errors += P.source_errors(cfg, P.relative_config(values))
+    offset = P.merged(P.FOLLOWER, values)
+    if offset['lockstep'] and offset['stamp_offset'] != 0.0:
+        errors.append(f"stamp_offset = {offset['stamp_offset']} s with lockstep: the lockstep "
+                      'has one clock; clock skew is a free-run fault (set stamp_offset: 0)')
     if errors:
         raise ValueError('; '.join(errors))
     return cfg, warnings
@@ -106,6 +120,10 @@ class FollowerNode(Node):
             f'k_rho {cfg.gains.k_rho} k_alpha {cfg.gains.k_alpha} d_rho {cfg.gains.d_rho} '
             f'd_alpha {cfg.gains.d_alpha}, {P.certified_text(cfg)}')
         self.own_timeout = values['own_timeout']
+        self.stamp_offset = float(values['stamp_offset'])     # [s] injected clock skew
+        if self.stamp_offset:
+            self.get_logger().warning(f'stamp_offset {self.stamp_offset} s: acting as if this '
+                                      'host clock were skewed by that much (fault injection)')
         self.follower = Follower(cfg)
         self.relative = P.relative_config(values)
         # law: the follower itself, or the follower fed by camera frames (source: relative)
@@ -115,7 +133,7 @@ class FollowerNode(Node):
             from geometry_msgs.msg import PoseWithCovarianceStamped
             from merlin_formation.camera_node import frame_from_msg
             lead_type, lead_topic = PoseWithCovarianceStamped, 'target/pose'
-            self.feed = lambda m: self.law.on_frame(frame_from_msg(m))
+            self.feed = lambda m, now: self.law.on_frame(frame_from_msg(m), now)
             speed = (f"from {self.resolve_topic_name('target/twist')}"
                      if self.relative.target_speed == 'topic'
                      else f'estimated over {self.relative.speed_window} s')
@@ -123,8 +141,9 @@ class FollowerNode(Node):
                                    f"{self.resolve_topic_name('target/pose')}, speed {speed}")
         else:
             lead_type, lead_topic = Odometry, 'leader/odom'
-            self.feed = lambda m: self.follower.on_leader(odom_to_state(m))
+            self.feed = lambda m, now: self.follower.on_leader(odom_to_state(m), now)
         self.last_status = None
+        self.last_guarantee = None
         self.last_own_wall = None
         self.watchdog_stopped = False
         self.cmd = TwistStamped()               # the newest answer (lockstep: of answered_ns)
@@ -172,9 +191,10 @@ class FollowerNode(Node):
         self.create_timer(max(self.own_timeout / 2.0, 0.05), self.watchdog)
 
     def on_set(self, changes):
-        if any(c.name in ('lockstep', 'leader_acked', 'source', 'target_speed') for c in changes):
-            return set_result('lockstep, leader_acked, source and target_speed are fixed at '
-                              'start; restart the follower to change them')
+        fixed = ('lockstep', 'leader_acked', 'source', 'target_speed', 'stamp_offset')
+        if any(c.name in fixed for c in changes):
+            return set_result('lockstep, leader_acked, source, target_speed and stamp_offset '
+                              'are fixed at start; restart the follower to change them')
         try:
             cfg, warnings = configure(updated(self, P.FOLLOWER, changes))
         except ValueError as exc:
@@ -197,8 +217,17 @@ class FollowerNode(Node):
                     m.header.frame_id = c.value
         return set_result(None)
 
+    def clock(self):
+        """Return the node's time [s] skewed by ``stamp_offset``: the clock of the checks."""
+        return now_sec(self) + self.stamp_offset
+
+    def own_state(self, msg):
+        """Return the own odometry as the law sees it: stamped by this (maybe skewed) host."""
+        s = odom_to_state(msg)
+        return s._replace(t=s.t + self.stamp_offset) if self.stamp_offset else s
+
     def on_leader(self, msg):
-        self.feed(msg)
+        self.feed(msg, self.clock())
 
     def sub_twist(self, topic, callback):
         from geometry_msgs.msg import TwistStamped
@@ -211,9 +240,10 @@ class FollowerNode(Node):
                           msg.twist.angular.z)
 
     def on_own(self, msg):
+        if not self.law.on_own(self.own_state(msg), self.clock()):
+            return              # rejected and counted: not answered, the watchdog runs on
         self.last_own_wall = now_sec(self)
         self.watchdog_stopped = False
-        self.law.on_own(odom_to_state(msg))
         self.answer(self.law.command(), msg.header.stamp)
 
     def answer(self, cmd, stamp):
@@ -251,9 +281,10 @@ class FollowerNode(Node):
         for t_ns, own, inputs in self.gate.ready_steps():
             for m in inputs.get('twist', ()):
                 self.feed_twist(m)
+            t_step = stamp_to_sec(own.header.stamp)     # the receiver's time of the step
             for m in inputs['leader']:
-                self.feed(m)
-            self.law.on_own(odom_to_state(own))
+                self.feed(m, t_step)
+            self.law.on_own(odom_to_state(own), t_step)
             self.answered_ns = t_ns
             self.answer(self.law.command(), own.header.stamp)
 
@@ -284,7 +315,18 @@ class FollowerNode(Node):
             else:
                 self.get_logger().warning(f'stopped: {WHY[cmd.status]}')
             self.last_status = cmd.status
-        level = DiagnosticStatus.OK if cmd.status == 'ok' else DiagnosticStatus.WARN
+        guarantee = self.follower.guarantee_holds
+        if guarantee != self.last_guarantee:
+            if not guarantee:
+                self.get_logger().warning(
+                    f'delay {cmd.delay:.3f} s > delay_max {cfg.delay_max} s: the stability '
+                    'guarantee the gains were chosen for does not hold (delay spike '
+                    f"{self.follower.counts['delay_spikes']})")
+            elif self.last_guarantee is not None:
+                self.get_logger().info(f'delay back within delay_max {cfg.delay_max} s')
+            self.last_guarantee = guarantee
+        level = (DiagnosticStatus.OK if cmd.status == 'ok' and guarantee
+                 else DiagnosticStatus.WARN)
         values = {'rho': cmd.rho, 'alpha': cmd.alpha, 'phi': cmd.phi,
                   'rho_d': cfg.rho_d, 'alpha_d': cfg.alpha_d,
                   'e_rho': cmd.rho - cfg.rho_d, 'e_alpha': cmd.alpha - cfg.alpha_d,
@@ -293,7 +335,8 @@ class FollowerNode(Node):
         lead = self.follower.leader
         values['leader_stamp'] = lead.t if lead is not None else math.nan
         values.update(self.follower.counts)
-        values['own_out_of_order'] = self.follower.history.out_of_order
+        values['delay_max'] = cfg.delay_max
+        values['stability_guarantee'] = 'holds' if guarantee else 'does not hold'
         if self.gate is not None:
             values['own_duplicates'] = self.gate.own_duplicates
             values['repeated_answers'] = self.repeated_answers
@@ -304,6 +347,9 @@ class FollowerNode(Node):
         text = 'tracking' if cmd.status == 'ok' else 'stopped: ' + WHY[cmd.status]
         if cmd.status == TARGET_LOST:
             text += ': ' + REASON_TEXT.get(self.law.lost, self.law.lost)
+        if not guarantee:
+            text += (f'; stability guarantee does not hold: delay {cmd.delay:.3f} s > '
+                     f'delay_max {cfg.delay_max} s')
         self.pub_form.publish(self.diag.update(cmd.t, level, text, values))
         now = time.monotonic()
         if now >= self.next_output:

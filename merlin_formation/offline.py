@@ -106,13 +106,13 @@ def simulate(scn, duration=None):
                 for frame in cameras[f].pop_due(t):
                     if frame.detected and fol.cfg.target_speed == 'topic':
                         fol.on_twist(frame.t, frame.v, frame.omega)   # target/twist
-                    fol.on_frame(frame)
+                    fol.on_frame(frame, t)
             elif f in lines:
                 lines[f].push(t, meas[links[f]])
                 for m in lines[f].pop_due(t):
-                    fol.on_leader(m)
+                    fol.on_leader(m, t)
             else:
-                fol.on_leader(meas[links[f]])
+                fol.on_leader(meas[links[f]], t)
             fol.on_own(meas[f])
             cmd = fol.command()
             inputs[f] = (cmd.v, cmd.beta)

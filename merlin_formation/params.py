@@ -58,6 +58,13 @@ FOLLOWER = LIMITS + (
           0.0, 100.0),
     Param('own_timeout', 0.5, 'own odometry older than this (node clock) stops the robot',
           's', 0.0, 60.0),
+    Param('future_tolerance', _F.future_tolerance, "a stamp later than the receiver's time "
+          '(newest own odometry stamp or node clock) by more than this is rejected and counted; '
+          'must cover one odometry period ts plus the clock offset between hosts', 's',
+          0.0, 10.0),
+    Param('stamp_offset', 0.0, 'fault injection (free run only): act as if this host clock '
+          'were offset by this much (own odometry stamps and node clock shifted); 0 on robots',
+          's', -5.0, 5.0),
 ) + LOCKSTEP + (
     Param('leader_acked', False, 'lockstep: the leader data comes from a source that acks each '
           'step (a delay buffer, a camera); false = the leader odometry itself, stamped like '
@@ -149,7 +156,8 @@ def follower_config(values):
             gains=Gains(float(m['k_rho']), float(m['k_alpha']),
                         float(m['d_rho']), float(m['d_alpha'])),
             mode=m['mode'], limits=limits_from(m), delay_max=float(m['delay_max']),
-            leader_timeout=float(m['leader_timeout']), rho_min=float(m['rho_min']))
+            leader_timeout=float(m['leader_timeout']), rho_min=float(m['rho_min']),
+            future_tolerance=float(m['future_tolerance']))
     return build(FOLLOWER, values, make)
 
 

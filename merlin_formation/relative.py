@@ -53,7 +53,8 @@ from collections import deque
 from dataclasses import dataclass
 import math
 
-from merlin_formation.control import Command, estimate_twist
+from merlin_formation.control import (Command, estimate_twist, future_stamp, nonfinite_fields,
+                                      receiver_time)
 from merlin_formation.model import check_finite, State, wrap
 
 #: ``Command.status`` when the newest frame holds no target.
@@ -114,9 +115,11 @@ class RelativeTracker:
         self.twists = deque()           # target/twist: (t, v, omega), increasing stamps
         follower.counts.update({'frames_received': 0, 'frames_dropped_old': 0,
                                 'frames_no_target': 0, 'frames_no_history': 0,
+                                'frames_nonfinite': 0, 'frames_future': 0,
                                 'target_lost_steps': 0})
         if self.cfg.target_speed == 'topic':
-            follower.counts.update({'twists_received': 0, 'twist_missing': 0})
+            follower.counts.update({'twists_received': 0, 'twist_missing': 0,
+                                    'twists_nonfinite': 0, 'twists_dropped_old': 0})
 
     @property
     def counts(self):
@@ -130,10 +133,26 @@ class RelativeTracker:
     def leader(self):
         return self.follower.leader
 
-    def on_frame(self, frame):
-        """Apply rules 2-3 on the capture stamp; feed a detection to the law. ``True`` if used."""
+    def on_frame(self, frame, now=None):
+        """
+        Apply rules 2-3 on the capture stamp; feed a detection to the law. ``True`` if used.
+
+        Rejected and counted first: a non-finite stamp or detected pose
+        (``frames_nonfinite``), a capture stamp beyond the receiver's time
+        plus ``future_tolerance`` (``frames_future``; ``now``: the
+        receiver's clock, see :meth:`Follower.reject
+        <merlin_formation.control.Follower.reject>`).
+        """
         c = self.follower.counts
         c['frames_received'] += 1
+        if nonfinite_fields(frame, ('t',) if frame.reason else ('t', 'x', 'y', 'yaw')):
+            c['frames_nonfinite'] += 1
+            return False
+        own = self.follower.history.newest
+        if future_stamp(frame.t, receiver_time(own.t if own is not None else None, now),
+                        self.follower.cfg.future_tolerance):
+            c['frames_future'] += 1
+            return False
         if self.newest_t is not None and frame.t <= self.newest_t:
             c['frames_dropped_old'] += 1                     # rule 2
             return False
@@ -158,11 +177,20 @@ class RelativeTracker:
         return self.follower.on_leader(pose._replace(v=v, omega=omega))
 
     def on_twist(self, t, v, omega):
-        """Store the target speed ``v`` [m/s], ``omega`` [rad/s] of capture stamp ``t`` [s]."""
-        self.follower.counts['twists_received'] = self.follower.counts.get(
-            'twists_received', 0) + 1
+        """
+        Store the target speed ``v`` [m/s], ``omega`` [rad/s] of capture stamp ``t`` [s].
+
+        A non-finite value (``twists_nonfinite``) or a stamp not newer than
+        the newest (``twists_dropped_old``) is dropped and counted.
+        """
+        c = self.follower.counts
+        c['twists_received'] = c.get('twists_received', 0) + 1
         tw = self.twists
+        if not all(math.isfinite(x) for x in (t, v, omega)):
+            c['twists_nonfinite'] = c.get('twists_nonfinite', 0) + 1
+            return
         if tw and t <= tw[-1][0]:
+            c['twists_dropped_old'] = c.get('twists_dropped_old', 0) + 1
             return
         tw.append((t, v, omega))
         while tw[0][0] < t - self.follower.cfg.leader_timeout - 1.0:
@@ -178,8 +206,9 @@ class RelativeTracker:
             self.follower.counts['twist_missing'] += 1
         return (0.0, 0.0) if best is None else best[1:]
 
-    def on_own(self, state):
-        return self.follower.on_own(state)
+    def on_own(self, state, now=None):
+        """Feed the own odometry to the follower (see its :meth:`on_own`)."""
+        return self.follower.on_own(state, now)
 
     def command(self, now=None):
         """Return the follower's command, or a stop with status ``target_lost``."""

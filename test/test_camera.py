@@ -219,8 +219,10 @@ def test_rule_2_on_capture_stamps_drops_older_frames_and_counts_them():
     assert not tr.on_frame(Frame(0.1, 0.7, '', 1.5, 0.0, 0.0))       # same stamp
     assert tr.counts['frames_dropped_old'] == 2
     assert tr.leader.t == 0.1                                           # rule 3: the newest
-    assert not tr.on_frame(Frame(5.0, 5.5, '', 1.5, 0.0, 0.0))       # no own state there yet
+    assert not tr.on_frame(Frame(0.25, 0.7, '', 1.5, 0.0, 0.0))      # no own state there yet
     assert tr.counts['frames_no_history'] == 1
+    assert not tr.on_frame(Frame(5.0, 5.5, '', 1.5, 0.0, 0.0))       # beyond future_tolerance
+    assert tr.counts['frames_future'] == 1 and tr.counts['frames_no_history'] == 1
 
 
 def test_losing_the_target_stops_with_the_reason_and_tracking_resumes():

@@ -171,8 +171,14 @@ def quaternion_z_w(theta):
 
 
 def yaw_of(x, y, z, w):
-    """Yaw [rad] of a quaternion (what a node reads back from ``nav_msgs/Odometry``)."""
-    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    """
+    Yaw [rad] of a quaternion (what a node reads back from ``nav_msgs/Odometry``).
+
+    NaN when a component is not finite (``atan2`` would turn an infinite one
+    into a finite angle), so that the receiver's finiteness check rejects it.
+    """
+    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return yaw if math.isfinite(x + y + z + w) else math.nan
 
 
 def measured_yaw(theta):

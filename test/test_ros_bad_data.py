@@ -1,0 +1,284 @@
+"""
+Bad data, delay spikes and clock skew over real DDS (docs/reliability_baddata.md).
+
+A ``follower`` process in free run (no lockstep) is fed by this test's node,
+which publishes its own and its leader's odometry stamped with wall time
+(the follower's clock: no ``use_sim_time``), injects each kind of bad
+message, and checks the counters of the ``formation`` report against what it
+injected, and that ``cmd_vel`` never carries a non-finite value or answers a
+rejected message.
+"""
+import math
+import time
+
+import pytest
+
+from rosutil import spin_until
+
+rclpy = pytest.importorskip('rclpy')
+pytestmark = pytest.mark.ros
+
+PERIOD = 0.05                   # [s] of the test's odometry streams
+OK, WARN = b'\x00', b'\x01'      # DiagnosticStatus levels
+
+
+def _odom(t, x, y, theta, v):
+    from nav_msgs.msg import Odometry
+
+    from merlin.ros_util import state_to_odom
+    from merlin_formation.model import State
+    return state_to_odom(State(t, x, y, theta, v, 0.0), Odometry())
+
+
+def _lead(t):
+    return _odom(t, 0.5 * (t % 1000.0), 0.0, 0.0, 0.5)
+
+
+def _own(t):
+    return _odom(t, 0.5 * (t % 1000.0) - 2.0, -0.3, 0.0, 0.5)
+
+
+def pump(node, seconds):
+    """Spin ``node`` for ``seconds``, running every callback that comes (not just one)."""
+    end = time.monotonic() + seconds
+    while (left := end - time.monotonic()) > 0:
+        node.executor_.spin_once(timeout_sec=left)
+
+
+def counted_per_report(reports, key, pred):
+    """
+    Check that ``key`` grows by one exactly in the reports where ``pred(values)`` holds.
+
+    Returns how often it did.  Reports are compared with their predecessor,
+    so reports lost before the test's reader matched do not matter.
+    """
+    values = [r[2] for r in reports]
+    steps = [b[key] - a[key] for a, b in zip(values, values[1:])]
+    assert steps == [float(pred(b)) for b in values[1:]], (key, steps)
+    return int(sum(steps))
+
+
+def _stamp(msg):
+    from merlin.ros_util import stamp_to_sec
+    return stamp_to_sec(msg.header.stamp)
+
+
+class Rig:
+    """The test's side of one follower: publishers, and every command and report received."""
+
+    def __init__(self, node, ns):
+        from diagnostic_msgs.msg import DiagnosticArray
+        from geometry_msgs.msg import TwistStamped
+        from nav_msgs.msg import Odometry
+
+        from merlin.ros_util import diag_values
+        self.node, self.ns = node, ns
+        self.cmds, self.reports, self.diagnostics = [], [], []
+        node.create_subscription(TwistStamped, f'{ns}/cmd_vel', self.cmds.append, 500)
+        node.create_subscription(
+            DiagnosticArray, f'{ns}/formation',
+            lambda m: self.reports.append((m.status[0].level, m.status[0].message,
+                                           diag_values(m.status[0]))), 500)
+        node.create_subscription(
+            DiagnosticArray, '/diagnostics',
+            lambda m: self.diagnostics.extend(
+                (s.level, s.message) for s in m.status if s.name == f'{ns}/follower'), 500)
+        self.own = node.create_publisher(Odometry, f'{ns}/odom', 500)
+        self.lead = node.create_publisher(Odometry, f'{ns}/leader/odom', 500)
+        self.n_own = self.n_lead = 0
+        self.valid_lead = set()         # stamps [us] of the valid leader messages
+
+    def matched(self):
+        n = self.node
+        return (self.own.get_subscription_count() and self.lead.get_subscription_count()
+                and n.count_publishers(f'{self.ns}/cmd_vel')
+                and n.count_publishers(f'{self.ns}/formation'))
+
+    def pub_own(self, msg):
+        self.own.publish(msg)
+        self.n_own += 1
+
+    def pub_lead(self, msg, valid=True):
+        self.lead.publish(msg)
+        self.n_lead += 1
+        if valid:
+            self.valid_lead.add(round(_stamp(msg), 6))
+
+    def last(self):
+        return self.reports[-1][2] if self.reports else {}
+
+    def settle(self, timeout=10.0):
+        """
+        Return the first report that has counted every message published.
+
+        Each own odometry message is answered with a report, so a valid one is
+        sent every PERIOD until a report counts them all (the leader's arrive
+        on another topic, maybe after the last own one).
+        """
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            last = self.last()
+            if (last.get('own_received'), last.get('leader_received')) == (self.n_own,
+                                                                            self.n_lead):
+                return last
+            self.pub_own(_own(time.time()))
+            spin_until(self.node, lambda: self.last().get('own_received') == self.n_own, 5.0)
+        raise AssertionError(f'no report counted {self.n_own} own and {self.n_lead} leader '
+                             f'messages: {self.last()}')
+
+
+def follower_args(ns, *extra):
+    return ('--ros-args', '-r', f'__ns:={ns}', '-p', 'rho_d:=2.0', '-p', 'delay_max:=0.8',
+            '-p', 'leader_timeout:=1.5', '-p', 'own_timeout:=5.0', '-p', 'mode:=p',
+            '-p', 'diagnostics_period:=0.0', *extra)
+
+
+def drive(rig, seconds, lag=0.0, extra=None):
+    """Publish valid leader (stamped ``now - lag``) and own odometry every PERIOD."""
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        t = time.time()
+        rig.pub_lead(_lead(t - lag))
+        if extra is not None:
+            extra(t)
+        rig.pub_own(_own(t))
+        pump(rig.node, PERIOD)
+
+
+def test_bad_data_is_rejected_counted_and_never_reaches_cmd_vel(node_process, ros_node):
+    ns = '/bad'
+    proc = node_process('follower', *follower_args(ns))
+    rig = Rig(ros_node, ns)
+    spin_until(ros_node, rig.matched)
+    drive(rig, 1.0)                                     # a valid start: tracking
+    assert rig.reports and rig.reports[-1][2]['status'] == 'ok'
+    injected = {'leader_nonfinite': 0, 'leader_future': 0, 'leader_dropped_old': 0,
+                'leader_duplicate': 0, 'own_nonfinite': 0, 'own_future': 0,
+                'own_dropped_old': 0, 'own_duplicate': 0}
+    bad_own = set()
+    kinds = ['lead_nan', 'lead_inf', 'lead_twist_nan', 'lead_future', 'lead_old', 'lead_dup',
+             'own_nan', 'own_future', 'own_old', 'own_dup']
+    for i in range(3 * len(kinds)):
+        t = time.time()
+        kind = kinds[i % len(kinds)]
+        good_lead, good_own = _lead(t), _own(t)
+        rig.pub_lead(good_lead)
+        if kind in ('lead_nan', 'lead_inf', 'lead_twist_nan'):
+            m = _lead(t + 0.013)
+            if kind == 'lead_nan':
+                m.pose.pose.position.x = math.nan
+            elif kind == 'lead_inf':
+                m.pose.pose.orientation.z = math.inf
+            else:
+                m.twist.twist.linear.x = math.nan
+            rig.pub_lead(m, valid=False)
+            injected['leader_nonfinite'] += 1
+        elif kind == 'lead_future':
+            rig.pub_lead(_lead(t + 1.0), valid=False)
+            injected['leader_future'] += 1
+        elif kind == 'lead_old':                    # time going backwards / reordered
+            rig.pub_lead(_lead(t - 0.5), valid=False)
+            injected['leader_dropped_old'] += 1
+        elif kind == 'lead_dup':
+            rig.pub_lead(good_lead)
+            injected['leader_dropped_old'] += 1
+            injected['leader_duplicate'] += 1
+        rig.pub_own(good_own)
+        if kind == 'own_nan':
+            m = _own(t + 0.013)
+            m.pose.pose.position.y = math.nan
+            rig.pub_own(m)
+            bad_own.add(round(_stamp(m), 6))
+            injected['own_nonfinite'] += 1
+        elif kind == 'own_future':
+            m = _own(t + 1.0)
+            rig.pub_own(m)
+            bad_own.add(round(_stamp(m), 6))
+            injected['own_future'] += 1
+        elif kind == 'own_old':
+            m = _own(t - 0.5)
+            rig.pub_own(m)
+            bad_own.add(round(_stamp(m), 6))
+            injected['own_dropped_old'] += 1
+        elif kind == 'own_dup':
+            rig.pub_own(good_own)
+            injected['own_dropped_old'] += 1
+            injected['own_duplicate'] += 1
+        pump(ros_node, PERIOD)
+    drive(rig, 0.5)                                     # valid again
+    last = rig.settle()
+    assert {k: int(last[k]) for k in injected} == injected, last
+    assert last['status'] == 'ok'
+    # no command is non-finite, none answers a rejected own message, and every
+    # command comes from a valid leader message
+    assert rig.cmds and all(math.isfinite(c.twist.linear.x) and math.isfinite(c.twist.angular.z)
+                            for c in rig.cmds)
+    assert not bad_own & {round(_stamp(c), 6) for c in rig.cmds}
+    rejected_own = injected['own_nonfinite'] + injected['own_future'] + \
+        injected['own_dropped_old']
+    spin_until(ros_node, lambda: len(rig.cmds) == rig.n_own - rejected_own)
+    used = [r[2]['leader_stamp'] for r in rig.reports if r[2]['status'] == 'ok']
+    assert len(used) > 40 and all(round(s, 6) in rig.valid_lead for s in used)
+    assert all(math.isfinite(r[2]['rho']) for r in rig.reports if r[2]['status'] == 'ok')
+    out = proc.stop()
+    assert 'leader_nonfinite=%d' % injected['leader_nonfinite'] in out, out
+
+
+def test_delay_spike_beyond_delay_max_is_counted_and_the_guarantee_is_said_not_to_hold(
+        node_process, ros_node):
+    ns = '/spike'
+    proc = node_process('follower', *follower_args(ns))
+    rig = Rig(ros_node, ns)
+    spin_until(ros_node, rig.matched)
+    drive(rig, 1.0, lag=0.3)
+    assert rig.last()['stability_guarantee'] == 'holds'
+    drive(rig, 1.5, lag=1.1)                # > delay_max 0.8 s, < leader_timeout 1.5 s
+    spike = rig.last()
+    assert spike['status'] == 'ok' and spike['stability_guarantee'] == 'does not hold'
+    assert 1.0 < spike['delay'] < 1.2
+    level, message, _ = rig.reports[-1]
+    assert level == WARN and 'stability guarantee does not hold: delay' in message
+    assert 'delay_max 0.8 s' in message
+    drive(rig, 1.0, lag=0.3)                # back within: rule 2 waits for newer stamps
+    last = rig.settle()
+    assert last['stability_guarantee'] == 'holds' and rig.reports[-1][0] == OK
+    over = counted_per_report(rig.reports, 'over_delay_max',
+                              lambda v: v['status'] != 'stale' and v['delay'] > 0.8 + 1e-9)
+    assert last['delay_spikes'] == 1 and over > 10
+    assert all(math.isfinite(c.twist.linear.x) for c in rig.cmds)
+    # /diagnostics says it too (diagnostics_period 0: every step)
+    assert any(lvl == WARN and 'stability guarantee does not hold' in msg
+               for lvl, msg in rig.diagnostics)
+    out = proc.stop()
+    assert 'the stability guarantee the gains were chosen for does not hold' in out, out
+
+
+def test_clock_skew_of_plus_and_minus_0_3_s(node_process, ros_node):
+    """
+    +0.3 s: delays measured 0.3 s too long (over delay_max 0.25 s: flagged), still tracking.
+
+    -0.3 s: every leader message is 0.3 s "from the future" > future_tolerance 0.2 s:
+    rejected and counted; the robot never moves.
+    """
+    plus = node_process('follower', *follower_args('/skewp', '-p', 'stamp_offset:=0.3',
+                                                   '-p', 'delay_max:=0.25'))
+    minus = node_process('follower', *follower_args('/skewn', '-p', 'stamp_offset:=-0.3'))
+    p, m = Rig(ros_node, '/skewp'), Rig(ros_node, '/skewn')
+    spin_until(ros_node, lambda: p.matched() and m.matched())
+    end = time.monotonic() + 2.0
+    while time.monotonic() < end:
+        t = time.time()
+        for rig in (p, m):
+            rig.pub_lead(_lead(t))
+            rig.pub_own(_own(t))
+        pump(ros_node, PERIOD)
+    lp, lm = p.settle(), m.settle()
+    ok = [r[2]['delay'] for r in p.reports if r[2]['status'] == 'ok']
+    assert len(ok) > 20 and all(0.3 - 0.01 < d < 0.3 + PERIOD + 0.05 for d in ok), ok
+    assert counted_per_report(p.reports, 'over_delay_max', lambda v: v['delay'] > 0.25) > 20
+    assert lp['stability_guarantee'] == 'does not hold'
+    assert lp['leader_future'] == 0
+    assert lm['leader_future'] == m.n_lead and lm['status'] == 'no_leader'
+    assert all(c.twist.linear.x == 0.0 for c in m.cmds) and m.cmds
+    assert 'stamp_offset 0.3 s' in plus.stop()
+    assert 'leader_future=%d' % m.n_lead in minus.stop()
