@@ -23,12 +23,14 @@ from merlin.ros_util import (declare_table, diag_values, lockstep_qos, node_opti
 from merlin.sim.lockstep import OBSERVED_TOPIC, ObserverProgress, stamp_ns, step_ns, WATCHDOG
 from merlin.sim.scenario import write_summary
 from merlin_convoy import params as P
+from merlin_convoy.agent import AgentConfig, ConvoyAgent
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from std_msgs.msg import Header
 
-#: The agent counters the summary reports (those of :class:`ConvoyAgent`).
-AGENT_COUNTS = ('steps', 'stale_ahead', 'stale_behind', 'held_nonfinite')
+#: The agent counters the summary reports: those every :class:`ConvoyAgent` has (the offline
+#: simulator's too; the screening counters a node adds at its inputs are in its own report).
+AGENT_COUNTS = tuple(ConvoyAgent(AgentConfig()).counts)
 
 
 class ConvoyMonitorNode(Node):

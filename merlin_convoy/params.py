@@ -13,7 +13,7 @@ from dataclasses import replace
 import math
 
 from merlin.sim.params import (  # noqa: F401 - re-exported for the convoy nodes
-    build, check_ranges, defaults, LIMITS, limits_from, LOCKSTEP, Param)
+    build, check_ranges, defaults, LIMITS, limits_from, LOCKSTEP, merged, Param)
 from merlin_convoy import centralized as cen
 from merlin_convoy.agent import AgentConfig
 from merlin_convoy.decentralized import (AgentParams, BALANCE_COSTS, CONSENSUS,

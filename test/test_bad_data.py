@@ -14,7 +14,6 @@ from merlin_convoy.agent import AgentConfig, ConvoyAgent, Message, target_of
 from merlin_formation import params as P
 from merlin_formation.camera import Frame
 from merlin_formation.control import Follower, FollowerConfig, Gains, STATE_FIELDS
-from merlin_formation.follower_node import configure
 from merlin_formation.model import State
 from merlin_formation.relative import RelativeConfig, RelativeTracker
 
@@ -296,11 +295,18 @@ def test_nonfinite_and_old_twists_are_dropped_and_counted():
 
 # -- start-up refusals -----------------------------------------------------------------------
 def test_stamp_offset_has_a_range_and_is_refused_with_lockstep():
+    pytest.importorskip('rclpy')
+    from merlin_convoy.agent_node import configure as agent_configure
+    from merlin_formation.follower_node import configure
     with pytest.raises(ValueError, match='stamp_offset'):
         configure({'stamp_offset': 5.5})
     with pytest.raises(ValueError, match='stamp_offset = 0.3 s with lockstep'):
         configure({'stamp_offset': 0.3, 'lockstep': True})
     configure({'stamp_offset': -0.3})
+    ring = {'ahead': 'a', 'behind': 'b'}
+    with pytest.raises(ValueError, match='stamp_offset = -0.3 s with lockstep'):
+        agent_configure(dict(ring, stamp_offset=-0.3, lockstep=True), '/c')
+    assert agent_configure(dict(ring, stamp_offset=-0.3), '/c').future_tolerance == TOL
 
 
 # -- convoy agent ------------------------------------------------------------------------------
@@ -373,3 +379,45 @@ def test_agent_tolerance_is_validated_and_in_the_table():
     assert CP.agent_config({'future_tolerance': 0.05}).future_tolerance == 0.05
     with pytest.raises(ValueError, match='stamp_offset'):
         CP.agent_config({'stamp_offset': -6.0})
+
+
+# -- clock skew in closed loop: the bias is bounded (docs/reliability_baddata.md) ------------
+def skew_run(skew, true_delay, beta_L=0.0, duration=60.0, ts=0.1):
+    """
+    One follower behind a leader at 0.5 m/s, its clock ``skew`` [s] off; returns the end state.
+
+    The follower's own stamps and clock are ``t + skew``, the leader's ``t``; the
+    leader's messages arrive ``true_delay`` late.  Exact kinematics (2.20).
+    """
+    from merlin.sim.model import Limits
+    from merlin_formation.model import formation_outputs, step, wrap
+    lim = Limits()
+    f = follower(limits=lim)
+    lead_s, me = State(0.0, 0.0, 0.0, 0.0, 0.5, 0.0), State(0.0, -2.0, 0.0, 0.0, 0.5, 0.0)
+    queue, status = [], set()
+    for k in range(int(round(duration / ts)) + 1):
+        t = k * ts
+        lead_s, me = lead_s._replace(t=t), me._replace(t=t)
+        queue.append(lead_s)
+        while queue and queue[0].t <= t - true_delay + 1e-9:
+            f.on_leader(queue.pop(0), now=t + skew)
+        f.on_own(me._replace(t=t + skew), now=t + skew)
+        cmd = f.command()
+        status.add(cmd.status)
+        lead_s = step(lead_s, 0.5, beta_L, ts, lim.wheelbase)
+        me = step(me, cmd.v, cmd.beta, ts, lim.wheelbase)
+    rho, alpha, _ = formation_outputs(lead_s._replace(t=me.t), me)
+    return rho - 2.0, wrap(alpha), cmd, status, f.counts
+
+
+@pytest.mark.parametrize('skew', [0.3, -0.3])
+def test_clock_skew_within_the_tolerance_leaves_a_bounded_bias_of_v_times_the_skew(skew):
+    """Behind a 0.5 s link the -0.3 s skew is accepted (measured 0.2 s): no instability."""
+    e_rho, e_alpha, cmd, status, counts = skew_run(skew, 0.5)
+    assert cmd.status == 'ok' and abs(cmd.delay - (0.5 + skew)) < 1e-9
+    assert abs(e_rho - (-0.5 * skew)) < 1e-3 and abs(e_alpha) < 1e-6     # e_rho = -v_L skew
+    assert counts['leader_future'] == 0
+    e_rho0, *_ = skew_run(0.0, 0.5)
+    assert abs(e_rho0) < 1e-6
+    e_rho_arc, e_alpha_arc, cmd, *_ = skew_run(skew, 0.5, beta_L=0.1)     # on an arc
+    assert cmd.status == 'ok' and abs(e_rho_arc) < 0.5 * abs(skew) and abs(e_alpha_arc) < 0.07

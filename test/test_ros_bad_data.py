@@ -282,3 +282,122 @@ def test_clock_skew_of_plus_and_minus_0_3_s(node_process, ros_node):
     assert all(c.twist.linear.x == 0.0 for c in m.cmds) and m.cmds
     assert 'stamp_offset 0.3 s' in plus.stop()
     assert 'leader_future=%d' % m.n_lead in minus.stop()
+
+
+def test_convoy_agent_rejects_and_counts_bad_data(node_process, ros_node):
+    """One ``convoy_agent`` (free run) fed by the test: own, target and both neighbours."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from geometry_msgs.msg import TwistStamped, Vector3Stamped
+    from nav_msgs.msg import Odometry
+
+    from merlin.ros_util import diag_values, sec_to_stamp
+    proc = node_process('convoy_agent', '--ros-args', '-r', '__ns:=/c1', '-p', 'ahead:=c2',
+                        '-p', 'behind:=c3', '-p', 'agents:=3', '-p', 'ts:=0.05',
+                        '-p', 'own_timeout:=5.0')
+    n = ros_node
+    cmds, reports = [], []
+    n.create_subscription(TwistStamped, '/c1/cmd_vel', cmds.append, 500)
+    n.create_subscription(DiagnosticArray, '/c1/convoy',
+                          lambda m: reports.append(diag_values(m.status[0])), 500)
+    pubs = {'own': n.create_publisher(Odometry, '/c1/odom', 500),
+            'target': n.create_publisher(Odometry, '/c1/target/odom', 500),
+            'radius': n.create_publisher(Vector3Stamped, '/c1/target/radius', 500)}
+    for side, nb in (('ahead', 'c2'), ('behind', 'c3')):
+        pubs[f'{side}_odom'] = n.create_publisher(Odometry, f'/{nb}/odom', 500)
+        pubs[f'{side}_gamma'] = n.create_publisher(Vector3Stamped, f'/{nb}/convoy/gamma', 500)
+    spin_until(n, lambda: all(p.get_subscription_count() for p in pubs.values())
+               and n.count_publishers('/c1/cmd_vel') and n.count_publishers('/c1/convoy'))
+    sent = dict.fromkeys(pubs, 0)
+
+    def odom(t, angle, x=None):
+        r = 2.5
+        return _odom(t, r * math.cos(angle) if x is None else x, r * math.sin(angle),
+                     angle + math.pi / 2, 0.4)
+
+    def vec(t, x, y):
+        m = Vector3Stamped()
+        sec_to_stamp(t, m.header.stamp)
+        m.vector.x, m.vector.y = x, y
+        return m
+
+    def pub(name, msg):
+        pubs[name].publish(msg)
+        sent[name] += 1
+
+    def valid(t, skip_own=False):
+        pub('target', odom(t, 0.0, x=0.0))
+        pub('radius', vec(t, 2.5, 0.0))
+        for side, a in (('ahead', 2 * math.pi / 3), ('behind', -2 * math.pi / 3)):
+            pub(f'{side}_odom', odom(t, a))
+            pub(f'{side}_gamma', vec(t, 0.4, 0.0))
+        if not skip_own:
+            pub('own', odom(t, 0.0))
+
+    injected = {}
+    bad_own = set()
+
+    def inject(name, reason, msg):
+        pub(name, msg)
+        key = f'{name}_{reason}'
+        injected[key] = injected.get(key, 0) + 1
+
+    for _ in range(10):
+        valid(time.time())
+        pump(n, PERIOD)
+    kinds = ['own_nan', 'own_future', 'own_dup', 'target_nan', 'target_future', 'target_old',
+             'radius_inf', 'ahead_odom_nan', 'behind_odom_future', 'ahead_odom_dup',
+             'ahead_gamma_nan', 'behind_gamma_future', 'behind_gamma_old', 'ahead_gamma_dup']
+    for i in range(2 * len(kinds)):
+        t = time.time()
+        kind = kinds[i % len(kinds)]
+        valid(t, skip_own=True)
+        if kind == 'own_nan':
+            m = odom(t + 0.013, 0.0)
+            m.pose.pose.orientation.w = math.nan
+            inject('own', 'nonfinite', m)
+            bad_own.add(round(_stamp(m), 6))
+        elif kind == 'own_future':
+            m = odom(t + 1.0, 0.0)
+            inject('own', 'future', m)
+            bad_own.add(round(_stamp(m), 6))
+        elif kind == 'target_nan':
+            inject('target', 'nonfinite', odom(t + 0.013, 0.0, x=math.nan))
+        elif kind == 'target_future':
+            inject('target', 'future', odom(t + 1.0, 0.0, x=0.0))
+        elif kind == 'target_old':
+            inject('target', 'old', odom(t - 0.5, 0.0, x=0.0))
+        elif kind == 'radius_inf':
+            inject('radius', 'nonfinite', vec(t + 0.013, math.inf, 0.0))
+        elif kind == 'ahead_odom_nan':
+            inject('ahead_odom', 'nonfinite', odom(t + 0.013, math.nan))
+        elif kind == 'behind_odom_future':
+            inject('behind_odom', 'future', odom(t + 1.0, -2 * math.pi / 3))
+        elif kind == 'ahead_odom_dup':
+            inject('ahead_odom', 'duplicate', odom(t, 2 * math.pi / 3))
+        elif kind == 'ahead_gamma_nan':
+            inject('ahead_gamma', 'nonfinite', vec(t + 0.013, math.nan, 0.0))
+        elif kind == 'behind_gamma_future':
+            inject('behind_gamma', 'future', vec(t + 1.0, 0.4, 0.0))
+        elif kind == 'behind_gamma_old':
+            inject('behind_gamma', 'old', vec(t - 0.5, 0.4, 0.0))
+        elif kind == 'ahead_gamma_dup':
+            inject('ahead_gamma', 'old', vec(t, 0.4, 0.0))
+        m = odom(t, 0.0)
+        pub('own', m)
+        if kind == 'own_dup':
+            inject('own', 'old', m)
+        pump(n, PERIOD)
+    end = time.monotonic() + 10.0
+    while not (reports and all(int(reports[-1].get(k, -1)) == v for k, v in injected.items())):
+        assert time.monotonic() < end, (injected, reports[-1] if reports else None)
+        valid(time.time())
+        pump(n, PERIOD)
+    last = reports[-1]
+    assert len(injected) == len(kinds)
+    assert last['status'] == 'ok', last
+    assert all(math.isfinite(c.twist.linear.x) and math.isfinite(c.twist.angular.z)
+               for c in cmds)
+    assert not bad_own & {round(_stamp(c), 6) for c in cmds}
+    assert all(math.isfinite(r['v']) and math.isfinite(r['beta']) for r in reports)
+    out = proc.stop()
+    assert 'ahead_gamma_nonfinite=2' in out, out
