@@ -201,9 +201,15 @@ class AgentNode(Node):
         check_parked(self)
 
     def reference(self):
-        """Return the receiver's time [s]: the newest own stamp or the (skewed) node clock."""
-        now = now_sec(self) + self.stamp_offset
-        return now if self.own_newest_t is None else max(now, self.own_newest_t)
+        """
+        Return the receiver's time [s]: the newest own stamp, else the (skewed) node clock.
+
+        As :func:`merlin_formation.control.receiver_time`: a clock read on
+        receipt includes the latency, which would hide a sender's skew.
+        """
+        if self.own_newest_t is not None:
+            return self.own_newest_t
+        return now_sec(self) + self.stamp_offset
 
     @staticmethod
     def _stamp(msg):

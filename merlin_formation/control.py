@@ -71,16 +71,20 @@ def nonfinite_fields(state, names=STATE_FIELDS):
     return bad
 
 
-def receiver_time(newest_own, now=None):
+def receiver_time(newest_own, now=None, clock=None):
     """
     Return the receiver's time [s] that stamps are compared with (``None``: unknown).
 
-    The later of the newest accepted own odometry stamp ``newest_own`` and
-    ``now`` (the receiver's clock: the node clock, the step time in the
-    simulators); either may be ``None``.
+    ``now`` is the step time when it is known exactly (the simulators, the
+    lockstep path): the later of it and the newest accepted own odometry
+    stamp ``newest_own``.  Otherwise the newest own stamp; the receiver's
+    ``clock`` (the node clock) only while there is no own odometry yet: a
+    clock read on receipt includes the transport and processing latency,
+    which would hide a skew of the sender's clock, an own stamp does not.
+    Any of them may be ``None``.
     """
     times = [t for t in (newest_own, now) if t is not None]
-    return max(times) if times else None
+    return max(times) if times else clock
 
 
 def future_stamp(t, reference, tolerance):
@@ -340,23 +344,26 @@ class Follower:
         """
         return not (self.over_delay and self.cfg.mode != 'predictor')
 
-    def reject(self, who, state, now=None):
+    def reject(self, who, state, now=None, clock=None):
         """
         Return why the message ``state`` of ``who`` (``'leader'``, ``'own'``) is rejected.
 
         ``'nonfinite'``, ``'future'`` (beyond :func:`receiver_time` plus
-        ``future_tolerance``; the own odometry against ``now`` alone, when
-        given), ``'old'`` (rule 2: not newer than the newest accepted), or
-        ``''``; counted in ``counts['<who>_<reason>']``
+        ``future_tolerance``; the own odometry against ``now``, else
+        ``clock``, alone), ``'old'`` (rule 2: not newer than the newest
+        accepted), or ``''``; counted in ``counts['<who>_<reason>']``
         (``'old'`` as ``<who>_dropped_old``, equal stamps also in
-        ``<who>_duplicate``).
+        ``<who>_duplicate``).  ``now``: the step time when known exactly
+        (simulators, lockstep); ``clock``: the node clock (free run).
         """
         if nonfinite_fields(state):
             reason = 'nonfinite'
         else:
             own = self.history.newest
-            # the own odometry is checked against the clock only: it is the newest own stamp
-            ref = receiver_time(own.t if own is not None and who == 'leader' else None, now)
+            if who == 'leader':
+                ref = receiver_time(own.t if own is not None else None, now, clock)
+            else:       # the own odometry is the newest own stamp: against the clock only
+                ref = now if now is not None else clock
             if future_stamp(state.t, ref, self.cfg.future_tolerance):
                 reason = 'future'
             else:
@@ -369,24 +376,24 @@ class Follower:
         self.counts[f'{who}_dropped_old' if reason == 'old' else f'{who}_{reason}'] += 1
         return reason
 
-    def on_leader(self, state, now=None):
+    def on_leader(self, state, now=None, clock=None):
         """
         Accept the leader message if it is valid and the newest so far (rules 2 and 3).
 
-        ``now`` [s]: the receiver's clock, see :meth:`reject`.  Returns
-        whether it was accepted.
+        ``now``, ``clock`` [s]: the receiver's time, see :meth:`reject`.
+        Returns whether it was accepted.
         """
         self.counts['leader_received'] += 1
-        if self.reject('leader', state, now):
+        if self.reject('leader', state, now, clock):
             return False
         self.leader_previous = self.leader
         self.leader = state  # rule 3: keep the newest packet
         return True
 
-    def on_own(self, state, now=None):
-        """Store the own odometry ``state`` if valid and newer (``now``: see :meth:`reject`)."""
+    def on_own(self, state, now=None, clock=None):
+        """Store the own odometry ``state`` if valid and newer (``now``, ``clock``: see reject)."""
         self.counts['own_received'] += 1
-        if self.reject('own', state, now):
+        if self.reject('own', state, now, clock):
             return False
         accepted = self.history.append(state)
         assert accepted, state                # reject() checked that it is newer

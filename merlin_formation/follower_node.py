@@ -133,7 +133,7 @@ class FollowerNode(Node):
             from geometry_msgs.msg import PoseWithCovarianceStamped
             from merlin_formation.camera_node import frame_from_msg
             lead_type, lead_topic = PoseWithCovarianceStamped, 'target/pose'
-            self.feed = lambda m, now: self.law.on_frame(frame_from_msg(m), now)
+            self.feed = lambda m, **t: self.law.on_frame(frame_from_msg(m), **t)
             speed = (f"from {self.resolve_topic_name('target/twist')}"
                      if self.relative.target_speed == 'topic'
                      else f'estimated over {self.relative.speed_window} s')
@@ -141,9 +141,10 @@ class FollowerNode(Node):
                                    f"{self.resolve_topic_name('target/pose')}, speed {speed}")
         else:
             lead_type, lead_topic = Odometry, 'leader/odom'
-            self.feed = lambda m, now: self.follower.on_leader(odom_to_state(m), now)
+            self.feed = lambda m, **t: self.follower.on_leader(odom_to_state(m), **t)
         self.last_status = None
         self.last_guarantee = None
+        self.next_spike_log, self.logged_spikes = -math.inf, 0     # log_spike's rate limit
         self.last_own_wall = None
         self.watchdog_stopped = False
         self.cmd = TwistStamped()               # the newest answer (lockstep: of answered_ns)
@@ -227,7 +228,7 @@ class FollowerNode(Node):
         return s._replace(t=s.t + self.stamp_offset) if self.stamp_offset else s
 
     def on_leader(self, msg):
-        self.feed(msg, self.clock())
+        self.feed(msg, clock=self.clock())
 
     def sub_twist(self, topic, callback):
         from geometry_msgs.msg import TwistStamped
@@ -240,7 +241,7 @@ class FollowerNode(Node):
                           msg.twist.angular.z)
 
     def on_own(self, msg):
-        if not self.law.on_own(self.own_state(msg), self.clock()):
+        if not self.law.on_own(self.own_state(msg), clock=self.clock()):
             return              # rejected and counted: not answered, the watchdog runs on
         self.last_own_wall = now_sec(self)
         self.watchdog_stopped = False
@@ -283,8 +284,8 @@ class FollowerNode(Node):
                 self.feed_twist(m)
             t_step = stamp_to_sec(own.header.stamp)     # the receiver's time of the step
             for m in inputs['leader']:
-                self.feed(m, t_step)
-            self.law.on_own(odom_to_state(own), t_step)
+                self.feed(m, now=t_step)
+            self.law.on_own(odom_to_state(own), now=t_step)
             self.answered_ns = t_ns
             self.answer(self.law.command(), own.header.stamp)
 
@@ -316,15 +317,9 @@ class FollowerNode(Node):
                 self.get_logger().warning(f'stopped: {WHY[cmd.status]}')
             self.last_status = cmd.status
         guarantee = self.follower.guarantee_holds
-        if guarantee != self.last_guarantee:
-            if not guarantee:
-                self.get_logger().warning(
-                    f'delay {cmd.delay:.3f} s > delay_max {cfg.delay_max} s: the stability '
-                    'guarantee the gains were chosen for does not hold (delay spike '
-                    f"{self.follower.counts['delay_spikes']})")
-            elif self.last_guarantee is not None:
-                self.get_logger().info(f'delay back within delay_max {cfg.delay_max} s')
-            self.last_guarantee = guarantee
+        if not guarantee and self.last_guarantee is not False:
+            self.log_spike(cmd.delay, cfg.delay_max)
+        self.last_guarantee = guarantee
         level = (DiagnosticStatus.OK if cmd.status == 'ok' and guarantee
                  else DiagnosticStatus.WARN)
         values = {'rho': cmd.rho, 'alpha': cmd.alpha, 'phi': cmd.phi,
@@ -354,6 +349,19 @@ class FollowerNode(Node):
         now = time.monotonic()
         if now >= self.next_output:
             self.publish_outputs(cmd, now)
+
+    def log_spike(self, delay, delay_max, every=10.0):
+        """Warn that a delay spike began: at most once per ``every`` s of wall time."""
+        n = self.follower.counts['delay_spikes']
+        now = time.monotonic()
+        if now < self.next_spike_log:
+            return
+        more = n - self.logged_spikes - 1
+        self.get_logger().warning(
+            f'delay {delay:.3f} s > delay_max {delay_max} s: the stability guarantee the gains '
+            f'were chosen for does not hold (delay spike {n}'
+            + (f'; {more} more since the last message' if more > 0 else '') + ')')
+        self.next_spike_log, self.logged_spikes = now + every, n
 
     # -- monitoring (rate-limited, wall clock) -----------------------------------
     def setup_monitoring(self, values):

@@ -133,14 +133,14 @@ class RelativeTracker:
     def leader(self):
         return self.follower.leader
 
-    def on_frame(self, frame, now=None):
+    def on_frame(self, frame, now=None, clock=None):
         """
         Apply rules 2-3 on the capture stamp; feed a detection to the law. ``True`` if used.
 
         Rejected and counted first: a non-finite stamp or detected pose
         (``frames_nonfinite``), a capture stamp beyond the receiver's time
-        plus ``future_tolerance`` (``frames_future``; ``now``: the
-        receiver's clock, see :meth:`Follower.reject
+        plus ``future_tolerance`` (``frames_future``; ``now``, ``clock``:
+        the receiver's time, see :meth:`Follower.reject
         <merlin_formation.control.Follower.reject>`).
         """
         c = self.follower.counts
@@ -149,7 +149,7 @@ class RelativeTracker:
             c['frames_nonfinite'] += 1
             return False
         own = self.follower.history.newest
-        if future_stamp(frame.t, receiver_time(own.t if own is not None else None, now),
+        if future_stamp(frame.t, receiver_time(own.t if own is not None else None, now, clock),
                         self.follower.cfg.future_tolerance):
             c['frames_future'] += 1
             return False
@@ -206,9 +206,9 @@ class RelativeTracker:
             self.follower.counts['twist_missing'] += 1
         return (0.0, 0.0) if best is None else best[1:]
 
-    def on_own(self, state, now=None):
+    def on_own(self, state, now=None, clock=None):
         """Feed the own odometry to the follower (see its :meth:`on_own`)."""
-        return self.follower.on_own(state, now)
+        return self.follower.on_own(state, now, clock)
 
     def command(self, now=None):
         """Return the follower's command, or a stop with status ``target_lost``."""

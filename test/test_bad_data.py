@@ -8,14 +8,13 @@ The follower (:mod:`merlin_formation.control`), the camera path
 import math
 import random
 
-import pytest
-
 from merlin_convoy.agent import AgentConfig, ConvoyAgent, Message, target_of
 from merlin_formation import params as P
 from merlin_formation.camera import Frame
 from merlin_formation.control import Follower, FollowerConfig, Gains, STATE_FIELDS
 from merlin_formation.model import State
 from merlin_formation.relative import RelativeConfig, RelativeTracker
+import pytest
 
 TOL = 0.2           # [s] the default future_tolerance
 BAD = (math.nan, math.inf, -math.inf)
@@ -95,24 +94,36 @@ def test_leader_future_boundary_against_the_newest_own_stamp():
     assert f.counts['leader_future'] == 1 and f.leader.t == 10.0 + TOL
 
 
-def test_leader_future_boundary_against_the_clock_when_it_is_later():
+def test_leader_future_boundary_against_the_step_time_when_it_is_later():
     f = follower()
     f.on_own(own(10.0))
     assert f.on_leader(lead(10.5 + TOL), now=10.5)
     assert not f.on_leader(lead(10.5 + TOL + 0.001), now=10.5)
-    g = follower()                                              # no own odometry yet: the clock
+    g = follower()                                              # no own odometry yet
     assert not g.on_leader(lead(3.0 + TOL + 0.001), now=3.0)
     assert g.on_leader(lead(3.0 + TOL), now=3.0)
     assert g.counts['leader_future'] == 1
-    h = follower()                                              # neither: nothing to compare
+    h = follower()                                              # nothing to compare with
     assert h.on_leader(lead(1e6))
 
 
-def test_own_future_boundary_against_the_clock_only():
+def test_the_clock_counts_only_while_there_is_no_own_odometry():
+    """A clock read on receipt includes the latency: an own stamp does not hide a skew."""
     f = follower()
-    assert f.on_own(own(5.0 + TOL), now=5.0)
-    assert not f.on_own(own(5.0 + TOL + 0.001), now=5.0)
-    assert f.counts['own_future'] == 1
+    assert not f.on_leader(lead(3.0 + TOL + 0.001), clock=3.0)
+    assert f.on_leader(lead(3.0 + TOL), clock=3.0)
+    f.on_own(own(10.0), clock=10.0)
+    assert not f.on_leader(lead(10.0 + TOL + 0.001), clock=50.0)     # the own stamp rules
+    assert f.on_leader(lead(10.0 + TOL), clock=0.0)
+    assert f.counts['leader_future'] == 2
+
+
+def test_own_future_boundary_against_the_clock_only():
+    for kw in ('now', 'clock'):
+        f = follower()
+        assert f.on_own(own(5.0 + TOL), **{kw: 5.0})
+        assert not f.on_own(own(5.0 + TOL + 0.001), **{kw: 5.0})
+        assert f.counts['own_future'] == 1
     g = follower()
     assert g.on_own(own(0.0)) and g.on_own(own(100.0))          # no clock: a jump is valid
 
@@ -244,8 +255,8 @@ def test_clock_skew_shifts_the_measured_delay_or_rejects_the_leader(offset):
     status = []
     for k in range(1, 40):
         t = 0.1 * k
-        f.on_leader(lead(t), now=t + offset)
-        f.on_own(own(t + offset), now=t + offset)
+        f.on_leader(lead(t), clock=t + offset)                  # as the node: its clock
+        f.on_own(own(t + offset), clock=t + offset)
         cmd = f.command()
         status.append(cmd.status)
         assert finite_cmd(cmd)
@@ -400,8 +411,8 @@ def skew_run(skew, true_delay, beta_L=0.0, duration=60.0, ts=0.1):
         lead_s, me = lead_s._replace(t=t), me._replace(t=t)
         queue.append(lead_s)
         while queue and queue[0].t <= t - true_delay + 1e-9:
-            f.on_leader(queue.pop(0), now=t + skew)
-        f.on_own(me._replace(t=t + skew), now=t + skew)
+            f.on_leader(queue.pop(0), clock=t + skew)
+        f.on_own(me._replace(t=t + skew), clock=t + skew)
         cmd = f.command()
         status.add(cmd.status)
         lead_s = step(lead_s, 0.5, beta_L, ts, lim.wheelbase)

@@ -118,8 +118,8 @@ class Rig:
         end = time.monotonic() + timeout
         while time.monotonic() < end:
             last = self.last()
-            if (last.get('own_received'), last.get('leader_received')) == (self.n_own,
-                                                                            self.n_lead):
+            counted = (last.get('own_received'), last.get('leader_received'))
+            if counted == (self.n_own, self.n_lead):
                 return last
             self.pub_own(_own(time.time()))
             spin_until(self.node, lambda: self.last().get('own_received') == self.n_own, 5.0)
@@ -147,7 +147,9 @@ def drive(rig, seconds, lag=0.0, extra=None):
 
 def test_bad_data_is_rejected_counted_and_never_reaches_cmd_vel(node_process, ros_node):
     ns = '/bad'
-    proc = node_process('follower', *follower_args(ns))
+    # future_tolerance 0.5 s: a test process starved for 0.2 s on a loaded machine must not
+    # make its valid leader messages "future" (the boundary is test_bad_data.py's)
+    proc = node_process('follower', *follower_args(ns, '-p', 'future_tolerance:=0.5'))
     rig = Rig(ros_node, ns)
     spin_until(ros_node, rig.matched)
     drive(rig, 1.0)                                     # a valid start: tracking
@@ -174,7 +176,7 @@ def test_bad_data_is_rejected_counted_and_never_reaches_cmd_vel(node_process, ro
             rig.pub_lead(m, valid=False)
             injected['leader_nonfinite'] += 1
         elif kind == 'lead_future':
-            rig.pub_lead(_lead(t + 1.0), valid=False)
+            rig.pub_lead(_lead(t + 2.0), valid=False)
             injected['leader_future'] += 1
         elif kind == 'lead_old':                    # time going backwards / reordered
             rig.pub_lead(_lead(t - 0.5), valid=False)
@@ -191,7 +193,7 @@ def test_bad_data_is_rejected_counted_and_never_reaches_cmd_vel(node_process, ro
             bad_own.add(round(_stamp(m), 6))
             injected['own_nonfinite'] += 1
         elif kind == 'own_future':
-            m = _own(t + 1.0)
+            m = _own(t + 2.0)
             rig.pub_own(m)
             bad_own.add(round(_stamp(m), 6))
             injected['own_future'] += 1
@@ -258,13 +260,17 @@ def test_clock_skew_of_plus_and_minus_0_3_s(node_process, ros_node):
     +0.3 s: delays measured 0.3 s too long (over delay_max 0.25 s: flagged), still tracking.
 
     -0.3 s: every leader message is 0.3 s "from the future" > future_tolerance 0.2 s:
-    rejected and counted; the robot never moves.
+    rejected and counted; the robot never moves.  The own odometry comes first: before
+    it the receiver's time is its clock, which includes the latency (docs).
     """
     plus = node_process('follower', *follower_args('/skewp', '-p', 'stamp_offset:=0.3',
                                                    '-p', 'delay_max:=0.25'))
     minus = node_process('follower', *follower_args('/skewn', '-p', 'stamp_offset:=-0.3'))
     p, m = Rig(ros_node, '/skewp'), Rig(ros_node, '/skewn')
     spin_until(ros_node, lambda: p.matched() and m.matched())
+    for rig in (p, m):
+        rig.pub_own(_own(time.time()))
+    spin_until(ros_node, lambda: p.last().get('own_received') == m.last().get('own_received') == 1)
     end = time.monotonic() + 2.0
     while time.monotonic() < end:
         t = time.time()
@@ -274,8 +280,10 @@ def test_clock_skew_of_plus_and_minus_0_3_s(node_process, ros_node):
         pump(ros_node, PERIOD)
     lp, lm = p.settle(), m.settle()
     ok = [r[2]['delay'] for r in p.reports if r[2]['status'] == 'ok']
-    assert len(ok) > 20 and all(0.3 - 0.01 < d < 0.3 + PERIOD + 0.05 for d in ok), ok
-    assert counted_per_report(p.reports, 'over_delay_max', lambda v: v['delay'] > 0.25) > 20
+    # at least 0.3 s: the leader's stamp is never later than the own one (less the skew);
+    # more when the leader's message is handled after the own one of a later period
+    assert len(ok) > 10 and all(d > 0.3 - 1e-3 for d in ok) and min(ok) < 0.3 + 1e-3, ok
+    assert counted_per_report(p.reports, 'over_delay_max', lambda v: v['delay'] > 0.25) > 10
     assert lp['stability_guarantee'] == 'does not hold'
     assert lp['leader_future'] == 0
     assert lm['leader_future'] == m.n_lead and lm['status'] == 'no_leader'
@@ -293,7 +301,7 @@ def test_convoy_agent_rejects_and_counts_bad_data(node_process, ros_node):
     from merlin.ros_util import diag_values, sec_to_stamp
     proc = node_process('convoy_agent', '--ros-args', '-r', '__ns:=/c1', '-p', 'ahead:=c2',
                         '-p', 'behind:=c3', '-p', 'agents:=3', '-p', 'ts:=0.05',
-                        '-p', 'own_timeout:=5.0')
+                        '-p', 'own_timeout:=5.0', '-p', 'future_tolerance:=0.5')
     n = ros_node
     cmds, reports = [], []
     n.create_subscription(TwistStamped, '/c1/cmd_vel', cmds.append, 500)
@@ -357,13 +365,13 @@ def test_convoy_agent_rejects_and_counts_bad_data(node_process, ros_node):
             inject('own', 'nonfinite', m)
             bad_own.add(round(_stamp(m), 6))
         elif kind == 'own_future':
-            m = odom(t + 1.0, 0.0)
+            m = odom(t + 2.0, 0.0)
             inject('own', 'future', m)
             bad_own.add(round(_stamp(m), 6))
         elif kind == 'target_nan':
             inject('target', 'nonfinite', odom(t + 0.013, 0.0, x=math.nan))
         elif kind == 'target_future':
-            inject('target', 'future', odom(t + 1.0, 0.0, x=0.0))
+            inject('target', 'future', odom(t + 2.0, 0.0, x=0.0))
         elif kind == 'target_old':
             inject('target', 'old', odom(t - 0.5, 0.0, x=0.0))
         elif kind == 'radius_inf':
@@ -371,13 +379,13 @@ def test_convoy_agent_rejects_and_counts_bad_data(node_process, ros_node):
         elif kind == 'ahead_odom_nan':
             inject('ahead_odom', 'nonfinite', odom(t + 0.013, math.nan))
         elif kind == 'behind_odom_future':
-            inject('behind_odom', 'future', odom(t + 1.0, -2 * math.pi / 3))
+            inject('behind_odom', 'future', odom(t + 2.0, -2 * math.pi / 3))
         elif kind == 'ahead_odom_dup':
             inject('ahead_odom', 'duplicate', odom(t, 2 * math.pi / 3))
         elif kind == 'ahead_gamma_nan':
             inject('ahead_gamma', 'nonfinite', vec(t + 0.013, math.nan, 0.0))
         elif kind == 'behind_gamma_future':
-            inject('behind_gamma', 'future', vec(t + 1.0, 0.4, 0.0))
+            inject('behind_gamma', 'future', vec(t + 2.0, 0.4, 0.0))
         elif kind == 'behind_gamma_old':
             inject('behind_gamma', 'old', vec(t - 0.5, 0.4, 0.0))
         elif kind == 'ahead_gamma_dup':
