@@ -192,10 +192,12 @@ class FollowerNode(Node):
         self.create_timer(max(self.own_timeout / 2.0, 0.05), self.watchdog)
 
     def on_set(self, changes):
-        fixed = ('lockstep', 'leader_acked', 'source', 'target_speed', 'stamp_offset')
-        if any(c.name in fixed for c in changes):
-            return set_result('lockstep, leader_acked, source, target_speed and stamp_offset '
-                              'are fixed at start; restart the follower to change them')
+        if any(c.name in ('lockstep', 'leader_acked', 'source', 'target_speed') for c in changes):
+            return set_result('lockstep, leader_acked, source and target_speed are fixed at '
+                              'start; restart the follower to change them')
+        if any(c.name == 'stamp_offset' for c in changes):
+            return set_result('stamp_offset (fault injection) is fixed at start; restart the '
+                              'follower to change it')
         try:
             cfg, warnings = configure(updated(self, P.FOLLOWER, changes))
         except ValueError as exc:
