@@ -21,6 +21,7 @@ and prints side by side:
 """
 import argparse
 import json
+import os
 from pathlib import Path
 import statistics
 import subprocess
@@ -81,6 +82,7 @@ def main(argv=None):
                          if r[4] is not None else '')
                       + f'; {DURATION:g} s sim in {r[6]:.1f} s wall; '
                       + ('exact' if exact else 'NOT EXACT'), flush=True)
+    print(f'\nload average at the end: {os.getloadavg()[0]:.1f}')
     print('\n| robots | processes | mode | discovery time [s] | frames | MB | exact |')
     print('|---|---|---|---|---|---|---|')
     for r in rows:

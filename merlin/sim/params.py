@@ -59,6 +59,9 @@ SIM = LIMITS + (
           0.0, 1e7),
     Param('expect_subscribers', [0], 'per robot: odom subscribers to wait for before the '
           'clock starts (0 = at least one)'),
+    Param('expect_clock_subscribers', 0, '/clock subscribers to wait for before the clock '
+          'starts (the runner\'s recorder: a short lockstep run can end before a late '
+          'reader matches)', None, 0, 10000),
     Param('observers', [''], 'lockstep: nodes that report on /lockstep/observed (monitor, '
           'recorder); the sim stays at most observer_window steps ahead of each'),
     Param('observer_window', 25, 'steps the sim may run ahead of its slowest observer', None,

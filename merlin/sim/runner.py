@@ -329,6 +329,17 @@ def start_servers(net, servers, out):
     return procs
 
 
+def clock_readers(specs):
+    """Count the nodes of ``specs`` that run on sim time (each reads ``/clock``)."""
+    n = 0
+    for spec in specs:
+        if spec.executable == 'compose':
+            n += clock_readers(spec.arguments)
+        elif spec.executable != 'sim' and spec.sim_time:
+            n += spec.nodes
+    return n
+
+
 def run_ros(scn, args, out):
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
@@ -342,14 +353,19 @@ def run_ros(scn, args, out):
         summary_file.unlink()                     # an older run's, in the same --out
     record = not args.no_record
     plug = scn.controller
-    specs = plug.node_specs(scn, summary_file=summary_file,
-                            sim_overrides=(('rate', float(args.rate)),) + (
-                                (('lockstep_timeout', float(args.lockstep_timeout)),)
-                                if args.lockstep_timeout is not None else ()),
-                            extra_subscribers=1 if record else 0,   # the recorder's bag
-                            group_buffers=args.group_buffers, lockstep=not args.free_run,
-                            compose=args.compose, executor=args.executor,
-                            observers=('/scenario_recorder',) if record else ())
+    overrides = (('rate', float(args.rate)),) + (
+        (('lockstep_timeout', float(args.lockstep_timeout)),)
+        if args.lockstep_timeout is not None else ())
+
+    def node_specs(more=()):
+        return plug.node_specs(scn, summary_file=summary_file, sim_overrides=overrides + more,
+                               extra_subscribers=1 if record else 0,   # the recorder's bag
+                               group_buffers=args.group_buffers, lockstep=not args.free_run,
+                               compose=args.compose, executor=args.executor,
+                               observers=('/scenario_recorder',) if record else ())
+    # the sim starts once /clock has every reader: the nodes on sim time and the
+    # recorder (progress; a short lockstep run could otherwise end before it matched)
+    specs = node_specs((('expect_clock_subscribers', clock_readers(node_specs()) + 1),))
     net = None
     if args.hosts:
         net, servers = hosts_network(scn, specs, args, out)

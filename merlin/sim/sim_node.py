@@ -76,6 +76,7 @@ class SimNode(Node):
         self.duration = values['duration']
         expect = list(values['expect_subscribers'])
         self.expect = expect + [0] * (len(values['robots']) - len(expect))
+        self.expect_clock = values['expect_clock_subscribers']
         self.start_timeout = values['start_timeout']
         self.created = time.monotonic()
         self.noise = (values['noise_xy'], values['noise_theta'])
@@ -222,6 +223,9 @@ class SimNode(Node):
         missing = [r.name for r, n in zip(self.robots, self.expect)
                    if r.pub.get_subscription_count() < max(n, 1)
                    or r.sub.get_publisher_count() == 0]
+        if self.clock_pub is not None and \
+                self.clock_pub.get_subscription_count() < self.expect_clock:
+            missing.append('/clock')
         waited = time.monotonic() - self.created
         if missing and waited < self.start_timeout:
             if int(waited / 5.0) != int((waited - 0.05) / 5.0):
