@@ -56,3 +56,37 @@ def formation_series(odom, links):
             alpha.append(a)
         out[fol] = (np.array(t), np.array(rho), np.array(alpha))
     return out
+
+
+def read_commands(path, robots):
+    """
+    ``{robot: (K, 4) array of t, v, omega, watchdog}`` from ``/<robot>/cmd_vel``.
+
+    ``watchdog`` is 1 for a watchdog's stop (``frame_id: watchdog``), else 0;
+    rows are in stamp order.
+    """
+    rows = {r: [] for r in robots}
+    topics = {f'/{r}/cmd_vel': r for r in robots}
+    with AnyReader([Path(path)], default_typestore=TYPESTORE) as reader:
+        conns = [c for c in reader.connections if c.topic in topics]
+        for conn, _, raw in reader.messages(connections=conns):
+            m = reader.deserialize(raw, conn.msgtype)
+            rows[topics[conn.topic]].append((
+                m.header.stamp.sec + m.header.stamp.nanosec * 1e-9, m.twist.linear.x,
+                m.twist.angular.z, float(m.header.frame_id == 'watchdog')))
+    return {r: np.array(sorted(v)).reshape(-1, 4) for r, v in rows.items()}
+
+
+def read_status(path, followers):
+    """``{follower: [(t, status), ...]}`` from ``/<f>/formation``, in stamp order."""
+    rows = {f: [] for f in followers}
+    topics = {f'/{f}/formation': f for f in followers}
+    with AnyReader([Path(path)], default_typestore=TYPESTORE) as reader:
+        conns = [c for c in reader.connections if c.topic in topics]
+        for conn, _, raw in reader.messages(connections=conns):
+            m = reader.deserialize(raw, conn.msgtype)
+            if m.status:
+                kv = {v.key: v.value for v in m.status[0].values}
+                rows[topics[conn.topic]].append(
+                    (m.header.stamp.sec + m.header.stamp.nanosec * 1e-9, kv.get('status', '')))
+    return {f: sorted(v) for f, v in rows.items()}

@@ -29,6 +29,7 @@ import subprocess
 import sys
 import time
 
+from merlin.sim import faults as F
 from merlin.sim import scenario as S
 
 
@@ -72,6 +73,11 @@ def parse_args(argv):
                          '(ROS_DISCOVERY_SERVER) instead of multicast discovery')
     ap.add_argument('--discovery-backup', action='store_true',
                     help='with --discovery-server: a second, backup server in another namespace')
+    ap.add_argument('--fault', action='append', default=[], metavar='KIND:PROCESS@T',
+                    help='fault tests (with --free-run): at sim time T do KIND (kill, restart, '
+                         'freeze, thaw) to the node process PROCESS (its log name, e.g. '
+                         'merlin2_follower or merlin2/follower); repeat for more; each is '
+                         'recorded in the summary (key "faults"); see merlin/sim/faults.py')
     ap.add_argument('--offline', action='store_true',
                     help='run the offline simulator instead of ROS nodes')
     ap.add_argument('--no-record', action='store_true', help='do not write the MCAP bag')
@@ -366,6 +372,7 @@ def run_ros(scn, args, out):
     # the sim starts once /clock has every reader: the nodes on sim time and the
     # recorder (progress; a short lockstep run could otherwise end before it matched)
     specs = node_specs((('expect_clock_subscribers', clock_readers(node_specs()) + 1),))
+    schedule = fault_schedule(args, specs, duration)
     net = None
     if args.hosts:
         net, servers = hosts_network(scn, specs, args, out)
@@ -409,11 +416,14 @@ def run_ros(scn, args, out):
             ex.spin_once(timeout_sec=0.1)
             dead = [d for d in procs.dead() if d[0] not in exited]
             for label, code in dead:
-                if not args.keep_going or label in ('sim', 'compose0'):   # the station
+                if not (args.keep_going or label in schedule.killed()) or \
+                        label in ('sim', 'compose0'):                       # the station
                     raise RuntimeError(procs.failure(label, code))
                 exited[label] = code
                 log(args.quiet, f'[scenario] process {label} exited with code {code} at '
                     f't = {rec.t:.2f} s; going on (--keep-going)')
+            fire_faults(schedule, procs, specs, scn.params_file, rec.t,
+                        time.monotonic() - t_wall0, exited, args.quiet)
             now = time.monotonic()
             if now - t_wall0 > args.timeout:
                 raise RuntimeError(f'timed out after {args.timeout} s wall at t = {rec.t:.2f} s')
@@ -435,7 +445,8 @@ def run_ros(scn, args, out):
         # and the recording holds every controller's report of every step
         steps = int(round(duration / scn.ts)) + 1
         end = time.monotonic() + 10.0
-        while record and not exited and time.monotonic() < end and not procs.dead() and any(
+        gapless = not (exited or schedule.fired)      # a fault leaves gaps in the recording
+        while record and gapless and time.monotonic() < end and not procs.dead() and any(
                 rec.counts().get(t, 0) < steps for t in plug.per_step_topics(scn)):
             ex.spin_once(timeout_sec=0.05)
         usage = procs.usage()
@@ -443,6 +454,7 @@ def run_ros(scn, args, out):
             traffic['end'] = net.traffic()
         done = True
     finally:
+        thaw_frozen(schedule, procs)
         # after a failure a node may be stopped or hung: do not wait long for it
         procs.stop(grace=10.0 if done else 1.0)
         if rec is not None:
@@ -456,6 +468,8 @@ def run_ros(scn, args, out):
     summary = json.loads(summary_file.read_text())
     if exited:
         summary['exited'] = exited
+    if schedule.fired or schedule.pending:
+        summary['faults'] = schedule.fired
     summary['real_time_factor'] = rtf
     summary['wall_time'] = wall
     summary['peak_rss_mb'] = {k: v[0] for k, v in usage.items()}
@@ -471,6 +485,62 @@ def run_ros(scn, args, out):
         if not args.no_plot:
             summary['plot'] = str(plug.plot_bag(scn, out / 'bag', out))
     return summary
+
+
+# -- fault injection (--fault; the schedule's rules are in merlin.sim.faults) ----
+def spec_label(spec):
+    """Return the process label of ``spec``: its log name, as :meth:`Processes.start` gives it."""
+    return spec.label or ((spec.namespace.strip('/') + '_' if spec.namespace else '')
+                          + spec.name)
+
+
+def fault_schedule(args, specs, duration):
+    """Return the run's :class:`merlin.sim.faults.FaultSchedule`; refuse a process not in it."""
+    try:
+        faults = F.check_faults(F.parse_faults(args.fault), [spec_label(s) for s in specs],
+                                duration=duration)
+    except ValueError as exc:
+        raise RuntimeError(str(exc)) from None
+    return F.FaultSchedule(faults)
+
+
+def _entry(procs, label):
+    return next(e for e in procs.procs if e[0] == label)
+
+
+def fire_faults(schedule, procs, specs, params_file, t, wall, exited, quiet):
+    """Do every fault due at sim time ``t``; record each (sim and wall time, pid, exit code)."""
+    for fault in schedule.due(t):
+        _, p, logf = _entry(procs, fault.label)
+        code = None
+        if fault.kind == 'kill':
+            p.send_signal(signal.SIGKILL)
+            code = p.wait()
+        elif fault.kind == 'freeze':
+            p.send_signal(signal.SIGSTOP)
+        elif fault.kind == 'thaw':
+            p.send_signal(signal.SIGCONT)
+        elif fault.kind == 'restart':
+            # the killed process's log is kept as LABEL.N.log; the new one writes LABEL.log
+            logf.close()
+            logs = procs.out / 'logs'
+            n = 1 + sum(1 for _ in logs.glob(f'{fault.label}.*.log'))
+            (logs / f'{fault.label}.log').rename(logs / f'{fault.label}.{n}.log')
+            procs.procs.remove(_entry(procs, fault.label))
+            exited.pop(fault.label, None)
+            p = procs.start(next(s for s in specs if spec_label(s) == fault.label), params_file)
+        schedule.record(fault, t, wall, pid=p.pid, code=code)
+        log(quiet, f'[scenario] fault {fault.text()} fired at t = {t:.2f} s (pid {p.pid})')
+
+
+def thaw_frozen(schedule, procs):
+    """SIGCONT every process a ``freeze`` left stopped, so that it can stop cleanly."""
+    state = {}
+    for e in schedule.fired:
+        state[e['process']] = e['kind']
+    for label, kind in state.items():
+        if kind == 'freeze':
+            _entry(procs, label)[1].send_signal(signal.SIGCONT)
 
 
 def open_out(out_arg, name):
@@ -531,6 +601,14 @@ def main(args=None):
         if a.compose < 0:
             raise S.ScenarioError(f'--compose {a.compose} must be >= 1 (processes for the '
                                   'followers and delay buffers)')
+        if a.fault:
+            try:
+                F.parse_faults(a.fault)
+            except ValueError as exc:
+                raise S.ScenarioError(str(exc)) from None
+            if a.offline or not a.free_run:
+                raise S.ScenarioError('--fault needs --free-run (in lockstep a stopped node '
+                                      'stops the clock) and a ROS run, not --offline')
         if a.rate < 0 or (a.free_run and not a.rate > 0):
             raise S.ScenarioError(f'--rate {a.rate} must be >= 0, and > 0 with --free-run')
         if (a.discovery_server or a.discovery_backup) and not a.hosts:

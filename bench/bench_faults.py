@@ -1,0 +1,200 @@
+"""
+Process faults and packet loss (issue 13): every number of docs/reliability_faults.md.
+
+Each run is a ``merlin scenario`` command (printed with its result), every
+node in its own process; figures from the MCAP recording
+(:mod:`merlin_formation.faults` defines them):
+
+* ``follower``: the V-formation free-running at 1x, merlin2's follower
+  killed (SIGKILL) at t = 10 s and restarted at 12 s: how far it fell back,
+  its re-convergence time (from the restart until |rho - rho_d| < 5 cm and
+  |alpha - alpha_d| < 0.05 rad to the end), the other followers' largest
+  errors after settling;
+* ``leader``: the leader node killed at 10 s, restarted at 18 s: the sim
+  stops the leader's car (cmd_timeout); per follower, the first stop
+  command, the time until it is at rest (|v| < 1 cm/s) and when it moves
+  again after the restart;
+* ``leader host``: the leader node and the delay buffers of both leader
+  links killed at 10 s (nothing of the leader reaches its followers),
+  restarted at 18 s: per follower the stop time after the kill (bound:
+  leader_timeout + ts), the status it reported, the resume time;
+* ``loss``: 10 %, 30 %, 50 % loss on the leader's links, lockstep (exact:
+  compared with ``--offline``): per follower rho and alpha mean +- std
+  after settling and the largest |rho - rho_d|, |alpha - alpha_d|, the
+  messages lost, the steps the follower stopped (leader data older than
+  leader_timeout, or none yet at the start).
+
+    .venv/bin/python bench/bench_faults.py [--only follower,leader,host,loss]
+"""
+import argparse
+import json
+import os
+from pathlib import Path
+import subprocess
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))  # the work tree
+
+from merlin.sim.faults import read_counts  # noqa: E402, I100
+from merlin_formation import faults as FF  # noqa: E402
+from merlin_formation import scenario as S  # noqa: E402
+from merlin_formation.record import read_commands  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+FOLLOWERS = ['merlin2', 'merlin3', 'merlin4', 'merlin5']
+
+
+def scenario(args, out):
+    """Run ``merlin scenario ARGS``; return (its summary, the command as typed, wall seconds)."""
+    cmd = ['merlin', 'scenario'] + args
+    t0 = time.monotonic()
+    p = subprocess.run([sys.executable, '-m', 'merlin', 'scenario'] + args
+                       + ['--json', '--no-plot', '--quiet', '--out', str(out)],
+                       capture_output=True, text=True, timeout=1800)
+    wall = time.monotonic() - t0
+    if p.returncode != 0:
+        raise SystemExit(f'{" ".join(cmd)} failed ({p.returncode}):\n{p.stderr[-3000:]}')
+    return json.loads(p.stdout.strip().splitlines()[-1]), ' '.join(cmd), wall
+
+
+def fired(summary, text):
+    return next(e for e in summary['faults'] if e['fault'] == text)
+
+
+def at_rest(bag, followers, t_from, t_until, eps=0.01):
+    """
+    ``{f: (rest, moving)}`` [s]: the time to rest after ``t_from`` and to move after ``t_until``.
+
+    ``rest``: from ``t_from`` until the commands stay below ``eps`` m/s up
+    to ``t_until``; ``moving``: from ``t_until`` to the first command with
+    |v| >= ``eps``.
+    """
+    from merlin.sim.faults import first_moving, settled_since
+    cmds = read_commands(bag, followers)
+    out = {}
+    for f in followers:
+        c = cmds[f][cmds[f][:, 3] == 0.0]
+        before = c[c[:, 0] < t_until]
+        t = settled_since(before[:, 0], np.abs(before[:, 1]) < eps, t_from)
+        m = first_moving(c[:, 0], np.where(np.abs(c[:, 1]) < eps, 0.0, c[:, 1]), t_until)
+        out[f] = (None if t is None else t - t_from, None if m is None else m - t_until)
+    return out
+
+
+def fmt(x, unit='s'):
+    return 'never' if x is None else f'{x:.2f} {unit}'
+
+
+def bench_follower(tmp):
+    scn = S.load('v_formation')
+    s, cmd, wall = scenario(['v_formation', '--free-run', '--rate', '1', '--duration', '45',
+                             '--fault', 'kill:merlin2/follower@10',
+                             '--fault', 'restart:merlin2/follower@12'], tmp / 'follower')
+    kill, back = fired(s, 'kill:merlin2_follower@10'), fired(s, 'restart:merlin2_follower@12')
+    errors = FF.formation_errors(tmp / 'follower' / 'bag', scn)
+    t, e_rho, e_alpha = errors['merlin2']
+    sel = t >= kill['t']
+    print(f'\n## follower killed and restarted  ({wall:.0f} s wall, real-time factor '
+          f'{s["real_time_factor"]:.2f})\n$ {cmd}')
+    print(f'  kill fired at t = {kill["t"]:.2f} s (exit code {kill["exit_code"]}), restart at '
+          f't = {back["t"]:.2f} s (wall {back["wall"] - kill["wall"]:.2f} s later)')
+    print(f'  merlin2 after the kill: max |rho - rho_d| {np.abs(e_rho[sel]).max():.3f} m, '
+          f'max |alpha - alpha_d| {np.abs(e_alpha[sel]).max():.3f} rad')
+    rec = FF.reconvergence(errors['merlin2'], back['t'])
+    print(f'  merlin2 re-converged (|e_rho| < {FF.RHO_TOL} m, |e_alpha| < {FF.ALPHA_TOL} rad to '
+          f'the end) {fmt(rec)} after the restart')
+    for f in FOLLOWERS[1:]:
+        r, a = FF.after_settling(errors[f], scn.settle_time)
+        print(f'  {f} (not killed) after settling: max |rho - rho_d| {r:.4f} m, '
+              f'max |alpha - alpha_d| {a:.4f} rad')
+
+
+def _stops(name, faults, tmp):
+    scn = S.load('v_formation')
+    args = ['v_formation', '--free-run', '--rate', '1', '--duration', '35']
+    for p in faults:
+        args += ['--fault', f'kill:{p}@10', '--fault', f'restart:{p}@18']
+    s, cmd, wall = scenario(args, tmp / name)
+    t_kill = max(fired(s, f'kill:{p}@10')['t'] for p in faults)
+    t_back = max(fired(s, f'restart:{p}@18')['t'] for p in faults)
+    bag = tmp / name / 'bag'
+    got = FF.stops(bag, FOLLOWERS, t_kill, t_back)
+    rest = at_rest(bag, FOLLOWERS, t_kill, t_back)
+    print(f'\n## {name}  ({wall:.0f} s wall, real-time factor {s["real_time_factor"]:.2f})\n'
+          f'$ {cmd}')
+    print(f'  killed at t = {t_kill:.2f} s, restarted at t = {t_back:.2f} s; bound for a stop '
+          f'on stale data: leader_timeout {scn.followers["merlin2"].leader_timeout} + ts '
+          f'{scn.ts} = {scn.followers["merlin2"].leader_timeout + scn.ts:.2f} s')
+    for f in FOLLOWERS:
+        g = got[f]
+        print(f'  {f} (leader {scn.link_of(f).leader}): first stop command {fmt(g["stop_after"])} '
+              f'after the kill (status {g["status"] or "-"}), at rest (|v| < 1 cm/s until the '
+              f'restart) {fmt(rest[f][0])} after it, moving (|v| >= 1 cm/s) '
+              f'{fmt(rest[f][1])} after the restart')
+    logs = tmp / name / 'logs'
+    for f in FOLLOWERS:
+        said = [ln.split(']: ', 1)[1] for ln in (logs / f'{f}_follower.log').read_text(
+            errors='replace').splitlines() if 'WARN' in ln and ']: ' in ln][1:]
+        if said:
+            print(f'  {f} said: ' + ' | '.join(dict.fromkeys(said)))
+
+
+def bench_leader(tmp):
+    _stops('leader node killed', ['merlin1_leader'], tmp)
+
+
+def bench_host(tmp):
+    _stops('leader host killed (leader + its link buffers)',
+           ['merlin1_leader', 'merlin2_delay_buffer', 'merlin3_delay_buffer'], tmp)
+
+
+def bench_loss(tmp):
+    src = (ROOT / 'config' / 'leader_link_loss.yaml').read_text()
+    print('\n## packet loss on the leader links merlin1>merlin2, merlin1>merlin3 (lockstep, PD)')
+    print(f'  {"loss":>5} {"follower":>8} {"rho mean +- std [m]":>22} '
+          f'{"alpha mean +- std [rad]":>24} {"max|e_rho|":>10} {"max|e_alpha|":>12} '
+          f'{"lost":>5} {"stopped":>7} {"vs offline":>10}')
+    for loss in (0.1, 0.3, 0.5):
+        path = tmp / f'loss{int(loss * 100)}.yaml'
+        path.write_text(FF.with_loss(src, loss))
+        s, cmd, wall = scenario([str(path)], tmp / path.stem)
+        off, _, _ = scenario([str(path), '--offline'], tmp / (path.stem + '_off'))
+        scn = S.load(str(path))
+        errors = FF.formation_errors(tmp / path.stem / 'bag', scn)
+        logs = tmp / path.stem / 'logs'
+        for f in FOLLOWERS:
+            v = s['followers'][f]
+            diff = max(abs(v[k] - off['followers'][f][k])
+                       for k in ('rho_mean', 'rho_std', 'alpha_mean', 'alpha_std'))
+            buf = read_counts((logs / f'{f}_delay_buffer.log').read_text())
+            fol = read_counts((logs / f'{f}_follower.log').read_text())
+            r, a = FF.after_settling(errors[f], scn.settle_time)
+            print(f'  {loss:>5.0%} {f:>8} {v["rho_mean"]:>9.5f} +- {v["rho_std"]:.5f} '
+                  f'{v["alpha_mean"]:>10.5f} +- {v["alpha_std"]:.5f} {r:>10.5f} {a:>12.5f} '
+                  f'{buf["lost"]:>5} {fol["stopped_steps"]:>7} {diff:>10.1e}')
+        print(f'  $ {cmd.replace(str(path), f"<leader_link_loss.yaml with loss {loss}>")}'
+              f'   ({wall:.0f} s wall)')
+
+
+BENCHES = {'follower': bench_follower, 'leader': bench_leader, 'host': bench_host,
+           'loss': bench_loss}
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.strip().split('\n\n')[0])
+    ap.add_argument('--only', default=','.join(BENCHES),
+                    help='comma-separated: ' + ', '.join(BENCHES))
+    a = ap.parse_args()
+    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    for name in a.only.split(','):
+        with tempfile.TemporaryDirectory(prefix='merlin-faults-') as tmp:
+            BENCHES[name](Path(tmp))
+    return 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

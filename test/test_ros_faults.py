@@ -1,0 +1,183 @@
+"""
+Process faults and packet loss over DDS (issue 13, "fault injection"): ``merlin scenario --fault``.
+
+Free-running (no lockstep: a killed node would stop the clock), ``one_follower``:
+
+* the follower is killed (SIGKILL) and restarted: it rebuilds its history
+  from fresh odometry, says it tracks again and re-converges;
+* the leader's host dies (its ``leader`` and the link's ``delay_buffer``, the
+  only way its data reaches the follower): the follower stops within
+  ``leader_timeout`` + one period of the kill, says why (stale leader data),
+  and resumes when both come back.
+
+In lockstep (exact, whatever the load): 10 % and 30 % packet loss on the
+leader's links of the V-formation; the run equals ``--offline``, the buffers
+lose exactly the offline simulator's messages and the PD law keeps rho
+within 5 cm of rho_d after settling.
+
+The soak run (``@pytest.mark.soak``, ``MERLIN_SOAK_SECONDS``, default 300)
+runs ``bench/bench_soak.py``: RSS flat, counts exact, nothing left running.
+"""
+import json
+import os
+from pathlib import Path
+import subprocess
+import sys
+
+import pytest
+
+from test_ros_lockstep import log_tails, Run, sim_counts
+
+rclpy = pytest.importorskip('rclpy')
+pytestmark = pytest.mark.ros
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _summary(run):
+    return json.loads(run.stdout.strip().splitlines()[-1])
+
+
+def _fired(summary, fault):
+    return next(e for e in summary['faults'] if e['fault'] == fault)
+
+
+def test_a_follower_killed_and_restarted_rebuilds_its_history_and_re_converges(tmp_path):
+    """
+    SIGKILL at t = 6 s, restart at t = 8 s; 35 s at 1x real time.
+
+    The car stops (the sim's cmd_timeout) while its follower is dead; the
+    new process starts with no history, says it has no leader data or no
+    own state at the leader's stamp yet, then tracks again; its true errors
+    end within 5 cm and 0.05 rad and stay there.
+    """
+    from merlin_formation import faults as FF
+    from merlin_formation import scenario as S
+    with Run(tmp_path, 'one_follower', '--free-run', '--rate', '1', '--duration', '35', '--fault',
+             'kill:merlin2/follower@6', '--fault', 'restart:merlin2/follower@8') as run:
+        code = run.wait(timeout=300)
+    assert code == 0, run.explain(f'merlin scenario exited with {code}')
+    summary = _summary(run)
+    kill = _fired(summary, 'kill:merlin2_follower@6')
+    restart = _fired(summary, 'restart:merlin2_follower@8')
+    assert kill['exit_code'] == -9 and restart['pid'] != kill['pid']
+    assert 'exited' not in summary, run.explain('the restarted follower is running at the end')
+    logs = run.out / 'logs'
+    assert 'counts:' not in (logs / 'merlin2_follower.1.log').read_text()      # killed
+    new = (logs / 'merlin2_follower.log').read_text()
+    # before its history covers the (delayed) leader stamps it cannot compute (3.19)
+    first = min(new.find(f'stopped: {why}') % (len(new) + 1)
+                for why in ('no leader data yet', 'own state at the leader stamp not stored'))
+    assert first < new.find('tracking resumed'), log_tails(run.out)
+    assert 'merlin2: command stale' in (logs / 'sim.log').read_text()
+    scn = S.load('one_follower')
+    errors = FF.formation_errors(run.out / 'bag', scn)['merlin2']
+    t, e_rho, _ = errors
+    assert abs(e_rho[(t > restart['t']) & (t < restart['t'] + 2.0)]).max() > FF.RHO_TOL, \
+        run.explain('the kill left no formation error to recover from')
+    rec = FF.reconvergence(errors, restart['t'])
+    assert rec is not None, run.explain('not re-converged by the end')
+
+
+def test_the_leader_host_dying_stops_the_follower_in_time_and_it_resumes(tmp_path):
+    """
+    The leader node and the link's delay buffer killed at t = 8 s, restarted at t = 14 s.
+
+    The newest leader message the follower holds is stamped at most
+    ``t_kill - delay_min`` (the buffer delays every message by >= 0.5 s), so
+    the leader data is stale (> leader_timeout = 1.5 s) by the first own
+    step after ``t_kill + 1.5 - 0.5``: the stop is within leader_timeout + ts
+    of the kill with 0.5 s to spare for the runner's view of the clock.
+    """
+    from merlin_formation import faults as FF
+    from merlin_formation import scenario as S
+    scn = S.load('one_follower')
+    cfg = scn.followers['merlin2']
+    with Run(tmp_path, 'one_follower', '--free-run', '--rate', '1', '--duration', '25',
+             '--fault', 'kill:merlin1/leader@8', '--fault', 'kill:merlin2/delay_buffer@8',
+             '--fault', 'restart:merlin1/leader@14', '--fault', 'restart:merlin2/delay_buffer@14'
+             ) as run:
+        code = run.wait(timeout=300)
+    assert code == 0, run.explain(f'merlin scenario exited with {code}')
+    summary = _summary(run)
+    host = ('merlin1_leader', 'merlin2_delay_buffer')
+    t_kill = max(_fired(summary, f'kill:{p}@8')['t'] for p in host)
+    t_back = max(_fired(summary, f'restart:{p}@14')['t'] for p in host)
+    got = FF.stops(run.out / 'bag', ['merlin2'], t_kill, t_back)['merlin2']
+    assert got['stop_after'] is not None, run.explain('the follower never stopped')
+    assert 0.0 < got['stop_after'] <= cfg.leader_timeout + scn.ts + 1e-6, run.explain(
+        f'stopped {got["stop_after"]:.2f} s after the kill > leader_timeout '
+        f'{cfg.leader_timeout} + ts {scn.ts} s')
+    assert got['status'] == 'stale', run.explain(f'status at the stop: {got["status"]!r}')
+    log = (run.out / 'logs' / 'merlin2_follower.log').read_text()
+    assert f'> leader_timeout {cfg.leader_timeout} s: stopping the robot' in log, \
+        log_tails(run.out)
+    assert got['resume_after'] is not None, run.explain('the follower never resumed')
+    assert log.rindex('tracking resumed') > log.index('> leader_timeout'), log_tails(run.out)
+
+
+@pytest.mark.parametrize('loss', [0.1, 0.3])
+def test_pd_keeps_rho_within_5_cm_under_packet_loss_on_the_leader_links(tmp_path, loss):
+    """
+    Lockstep: the lost messages are never announced, so the run equals --offline exactly.
+
+    Every buffer loses exactly the offline simulator's messages (seeded),
+    every follower receives exactly its messages, and after settling the
+    true |rho - rho_d| stays below 5 cm on every link.
+    """
+    from merlin_formation import faults as FF
+    from merlin_formation import scenario as S
+    src = (ROOT / 'config' / 'leader_link_loss.yaml').read_text()
+    path = tmp_path / f'loss{int(loss * 100)}.yaml'
+    path.write_text(FF.with_loss(src, loss))
+    with Run(tmp_path, str(path)) as run:
+        code = run.wait(timeout=600)
+    assert code == 0, run.explain(f'merlin scenario exited with {code}')
+    c = sim_counts(run.out)
+    assert c['lockstep_timeouts'] == 0 and c['late_answers'] == 0, run.explain(f'sim {c}')
+    got = _summary(run)
+    off = subprocess.run([sys.executable, '-m', 'merlin', 'scenario', str(path), '--offline',
+                          '--json', '--no-plot', '--out', str(tmp_path / 'offline')],
+                         capture_output=True, text=True, timeout=300)
+    assert off.returncode == 0, off.stderr
+    want = json.loads(off.stdout)
+    counts = node_counts(run.out / 'logs')
+    for f, w in want['followers'].items():
+        for k in ('rho_mean', 'rho_std', 'alpha_mean', 'alpha_std'):
+            assert abs(got['followers'][f][k] - w[k]) <= 1e-9, run.explain(f'{f}.{k}')
+        oc = want['counts'][f]
+        buf, fol = counts[f'{f}_delay_buffer'], counts[f'{f}_follower']
+        assert buf['lost'] == oc['link_lost'], run.explain(f'{f}: lost {buf} != offline {oc}')
+        assert buf['received'] == buf['released'] + buf['lost'] + buf['overflow'] + \
+            buf['pending'] == c['steps'] + 1, run.explain(f'{f}: {buf}')
+        assert fol['leader_received'] == oc['leader_received'], run.explain(f'{f}: {fol}')
+    assert sum(counts[f'merlin{i}_delay_buffer']['lost'] for i in (2, 3)) > 0.5 * loss * 2 * \
+        c['steps'], run.explain('fewer losses than the level injected')
+    scn = S.load(str(path))
+    for f, e in FF.formation_errors(run.out / 'bag', scn).items():
+        rho_max, _ = FF.after_settling(e, scn.settle_time)
+        assert rho_max < 0.05, run.explain(f'{f}: max |rho - rho_d| = {rho_max:.4f} m')
+
+
+def node_counts(logs):
+    """``{label: {counter: int}}`` from each node's last ``counts:`` line."""
+    from merlin.sim.faults import read_counts
+    texts = {p.stem: p.read_text(errors='replace') for p in sorted(Path(logs).glob('*.log'))}
+    return {k: read_counts(v) for k, v in texts.items() if 'counts:' in v}
+
+
+@pytest.mark.soak
+def test_soak_rss_stays_flat_counts_are_exact_and_nothing_is_left(tmp_path):
+    """Run ``bench/bench_soak.py`` for ``MERLIN_SOAK_SECONDS`` (default 300) s; its checks pass."""
+    seconds = float(os.environ.get('MERLIN_SOAK_SECONDS', '300'))
+    out = subprocess.run([sys.executable, str(ROOT / 'bench' / 'bench_soak.py'), '--seconds',
+                          str(seconds), '--json', '--out', str(tmp_path / 'soak')],
+                         capture_output=True, text=True, timeout=seconds * 3 + 300)
+    assert out.stdout.strip(), out.stderr[-3000:]
+    result = json.loads(out.stdout.strip().splitlines()[-1])
+    assert result['run_exit_code'] == 0, out.stderr[-3000:]
+    for f, g in result['rss_growth_mb'].items():
+        assert g < 5.0, f'{f}: RSS grew {g:.2f} MB from the baseline to the end\n{result}'
+    assert result['counts_exact'], result['counts_problems']
+    assert result['left_running'] == [], result['left_running']
+    assert out.returncode == 0, out.stderr[-3000:]
