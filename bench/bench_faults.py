@@ -24,7 +24,13 @@ node in its own process; figures from the MCAP recording
   messages lost, the steps the follower stopped (leader data older than
   leader_timeout, or none yet at the start).
 
-    .venv/bin/python bench/bench_faults.py [--only follower,leader,host,loss]
+* ``target``: ``convoy_experiment`` at 0.5x, the target process killed at
+  t = 3 s, restarted at 6 s: each agent's stop after the newest target
+  sample (bound target_timeout + ts) and its restart;
+* ``agent``: merlin2's convoy agent killed at 3 s, restarted at 5 s: the
+  ring's recovery (``bench/bench_convoy_faults.py``'s definition).
+
+    .venv/bin/python bench/bench_faults.py [--only follower,leader,host,loss,target,agent]
 """
 import argparse
 import json
@@ -180,8 +186,62 @@ def bench_loss(tmp):
               f'   ({wall:.0f} s wall)')
 
 
+def bench_convoy_target(tmp):
+    from merlin.sim.faults import first_moving, first_stop
+    from merlin_formation.record import read_odometry
+    robots = ['merlin1', 'merlin2', 'merlin3']
+    s, cmd, wall = scenario(['convoy_experiment', '--free-run', '--rate', '0.5', '--duration',
+                             '12', '--fault', 'kill:target/target@3',
+                             '--fault', 'restart:target/target@6'], tmp / 'target')
+    t_kill = fired(s, 'kill:target_target@3')['t']
+    t_back = fired(s, 'restart:target_target@6')['t']
+    bag = tmp / 'target' / 'bag'
+    stamps = read_odometry(bag, ['target'])['target'][:, 0]
+    last = stamps[stamps < t_back].max()
+    first_back = stamps[stamps >= t_back].min() if (stamps >= t_back).any() else None
+    print(f'\n## convoy target process killed  ({wall:.0f} s wall, real-time factor '
+          f'{s["real_time_factor"]:.2f})\n$ {cmd}')
+    print(f'  killed at t = {t_kill:.2f} s (newest target sample {last:.2f} s), restarted at '
+          f't = {t_back:.2f} s (first new sample {fmt(first_back)}); bound: target_timeout 1.0 '
+          '+ ts 0.01 s')
+    cmds = read_commands(bag, robots)
+    for r in robots:
+        c = cmds[r][cmds[r][:, 3] == 0.0]
+        t_stop = first_stop(c[:, 0], c[:, 1], last)
+        t_move = first_moving(c[:, 0], c[:, 1], max(t_back, t_stop or t_back))
+        print(f'  {r}: first stop command {fmt(None if t_stop is None else t_stop - last)} after '
+              f'the newest target sample ({fmt(None if t_stop is None else t_stop - t_kill)} '
+              f'after the kill), moving again {fmt(None if t_move is None else t_move - t_back)}'
+              ' after the restart')
+    said = {ln.split(']: ', 1)[1] for r in robots for ln in (
+        tmp / 'target' / 'logs' / f'{r}_convoy_agent.log').read_text().splitlines()
+        if 'target_timeout' in ln}
+    print('  the agents said: ' + ' | '.join(sorted(said)))
+
+
+def bench_convoy_agent(tmp):
+    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+    from bench_convoy_faults import analyse
+    s, cmd, wall = scenario(['convoy_experiment', '--free-run', '--rate', '0.5', '--duration',
+                             '14', '--fault', 'kill:merlin2/convoy_agent@3',
+                             '--fault', 'restart:merlin2/convoy_agent@5'], tmp / 'agent')
+    t_kill = fired(s, 'kill:merlin2_convoy_agent@3')['t']
+    t_back = fired(s, 'restart:merlin2_convoy_agent@5')['t']
+    print(f'\n## convoy agent merlin2 killed and restarted  ({wall:.0f} s wall, real-time factor '
+          f'{s["real_time_factor"]:.2f})\n$ {cmd}')
+    for name, t0 in (('kill', t_kill), ('restart', t_back)):
+        dmin, rec, sp, rad = analyse(tmp / 'agent', t0)
+        print(f'  from the {name} (t = {t0:.2f} s): min distance {dmin:.3f} m, recovery (spacing '
+              f'< 10 deg, live cars within 0.2 m of the circle, to the end) {fmt(rec)}, '
+              f'largest spacing error {sp:.2f} deg, radial {rad:.3f} m')
+    said = [ln.split(']: ', 1)[1] for r in ('merlin1', 'merlin3') for ln in (
+        tmp / 'agent' / 'logs' / f'{r}_convoy_agent.log').read_text().splitlines()
+        if 'merlin2 silent' in ln or 'fresh again' in ln]
+    print('  its neighbours said: ' + ' | '.join(dict.fromkeys(said)))
+
+
 BENCHES = {'follower': bench_follower, 'leader': bench_leader, 'host': bench_host,
-           'loss': bench_loss}
+           'loss': bench_loss, 'target': bench_convoy_target, 'agent': bench_convoy_agent}
 
 
 def main():

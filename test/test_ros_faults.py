@@ -8,7 +8,10 @@ Free-running (no lockstep: a killed node would stop the clock), ``one_follower``
 * the leader's host dies (its ``leader`` and the link's ``delay_buffer``, the
   only way its data reaches the follower): the follower stops within
   ``leader_timeout`` + one period of the kill, says why (stale leader data),
-  and resumes when both come back.
+  and resumes when both come back;
+* ``convoy_experiment``: the target process dies: every agent stops within
+  ``target_timeout`` + one period of the last target sample, says why, and
+  moves again when the target returns.
 
 In lockstep (exact, whatever the load): 10 % and 30 % packet loss on the
 leader's links of the V-formation; the run equals ``--offline``, the buffers
@@ -114,6 +117,45 @@ def test_the_leader_host_dying_stops_the_follower_in_time_and_it_resumes(tmp_pat
         log_tails(run.out)
     assert got['resume_after'] is not None, run.explain('the follower never resumed')
     assert log.rindex('tracking resumed') > log.index('> leader_timeout'), log_tails(run.out)
+
+
+def test_the_convoy_target_dying_stops_every_agent_in_time_and_they_resume(tmp_path):
+    """
+    ``convoy_experiment`` at 0.5x: the target process killed at t = 3 s, restarted at 6 s.
+
+    Every agent's first stop command comes within target_timeout + ts of the
+    newest target sample it could hold (the last one recorded before the
+    kill), it says why, and every agent moves again after the restart.
+    """
+    from merlin.sim.faults import first_moving, first_stop
+    from merlin_convoy.params import AGENT
+    from merlin_formation.record import read_commands, read_odometry
+    timeout = next(p.default for p in AGENT if p.name == 'target_timeout')
+    ts = 0.01                                     # config/convoy_experiment.yaml
+    robots = ['merlin1', 'merlin2', 'merlin3']
+    with Run(tmp_path, 'convoy_experiment', '--free-run', '--rate', '0.5', '--duration', '10',
+             '--fault', 'kill:target/target@3', '--fault', 'restart:target/target@6') as run:
+        code = run.wait(timeout=300)
+    assert code == 0, run.explain(f'merlin scenario exited with {code}')
+    summary = _summary(run)
+    t_kill = _fired(summary, 'kill:target_target@3')['t']
+    t_back = _fired(summary, 'restart:target_target@6')['t']
+    stamps = read_odometry(run.out / 'bag', ['target'])['target'][:, 0]
+    last = stamps[stamps < t_back].max()          # the newest sample before the restart
+    assert last >= t_kill - 0.5, run.explain(f'target samples end at {last} s')
+    cmds = read_commands(run.out / 'bag', robots)
+    for r in robots:
+        c = cmds[r][cmds[r][:, 3] == 0.0]
+        t_stop = first_stop(c[:, 0], c[:, 1], last)
+        assert t_stop is not None, run.explain(f'{r} never stopped')
+        assert 0.0 < t_stop - last <= timeout + ts + 1e-6, run.explain(
+            f'{r} stopped {t_stop - last:.3f} s after the last target sample > target_timeout '
+            f'{timeout} + ts {ts} s')
+        assert first_moving(c[:, 0], c[:, 1], max(t_back, t_stop)) is not None, \
+            run.explain(f'{r} never moved again')
+        log = (run.out / 'logs' / f'{r}_convoy_agent.log').read_text()
+        assert f'stopped: target data older than target_timeout {timeout} s' in log, \
+            log_tails(run.out)
 
 
 @pytest.mark.parametrize('loss', [0.1, 0.3])
