@@ -9,6 +9,8 @@ Free-running (no lockstep: a killed node would stop the clock), ``one_follower``
   only way its data reaches the follower): the follower stops within
   ``leader_timeout`` + one period of the kill, says why (stale leader data),
   and resumes when both come back;
+* a frozen delay buffer (SIGSTOP, then SIGCONT) stops and resumes the
+  follower the same way; a process still frozen at the end is stopped;
 * ``convoy_experiment``: the target process dies: every agent stops within
   ``target_timeout`` + one period of the last target sample, says why, and
   moves again when the target returns.
@@ -117,6 +119,40 @@ def test_the_leader_host_dying_stops_the_follower_in_time_and_it_resumes(tmp_pat
         log_tails(run.out)
     assert got['resume_after'] is not None, run.explain('the follower never resumed')
     assert log.rindex('tracking resumed') > log.index('> leader_timeout'), log_tails(run.out)
+
+
+def test_a_frozen_link_stops_the_follower_and_a_process_frozen_at_the_end_is_stopped(tmp_path):
+    """
+    The delay buffer frozen (SIGSTOP) from t = 5 s to 8 s, the follower frozen from 13 s on.
+
+    While the buffer hangs the follower's leader data ages past
+    leader_timeout: it stops (within leader_timeout + ts of the freeze, as
+    for a kill) and resumes after the thaw.  The follower is still frozen
+    when the run ends: the runner thaws it, stops it, and no process of the
+    run is left.
+    """
+    from rosutil import alive
+    from merlin_formation import faults as FF
+    from merlin_formation import scenario as S
+    scn = S.load('one_follower')
+    cfg = scn.followers['merlin2']
+    with Run(tmp_path, 'one_follower', '--free-run', '--rate', '1', '--duration', '16',
+             '--fault', 'freeze:merlin2/delay_buffer@5', '--fault', 'thaw:merlin2/delay_buffer@8',
+             '--fault', 'freeze:merlin2/follower@13') as run:
+        code = run.wait(timeout=300)
+        left = [p for p in run.kids if alive(p)]       # before the test's own clean-up
+    assert code == 0, run.explain(f'merlin scenario exited with {code}')
+    summary = _summary(run)
+    t_freeze = _fired(summary, 'freeze:merlin2_delay_buffer@5')['t']
+    t_thaw = _fired(summary, 'thaw:merlin2_delay_buffer@8')['t']
+    got = FF.stops(run.out / 'bag', ['merlin2'], t_freeze, t_thaw)['merlin2']
+    assert got['stop_after'] is not None and \
+        0.0 < got['stop_after'] <= cfg.leader_timeout + scn.ts + 1e-6, run.explain(f'{got}')
+    assert got['status'] == 'stale' and got['resume_after'] is not None, run.explain(f'{got}')
+    assert 'exited' not in summary
+    log = (run.out / 'logs' / 'merlin2_follower.log').read_text()
+    assert 'counts:' in log, log_tails(run.out)         # thawed and stopped cleanly at the end
+    assert run.kids and not left, run.explain(f'left running: {left} of {run.kids}')
 
 
 def test_the_convoy_target_dying_stops_every_agent_in_time_and_they_resume(tmp_path):
