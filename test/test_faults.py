@@ -137,3 +137,13 @@ def test_read_counts_takes_the_last_counts_line():
     assert F.read_counts(text) == {'received': 301, 'released': 207, 'lost': 88, 'overflow': 0,
                                    'pending': 6}
     assert F.read_counts('[WARN] stopped: no leader data yet\n') == {}
+
+
+def test_the_runner_refuses_a_process_not_of_the_run_listing_them(tmp_path):
+    out = subprocess.run([sys.executable, '-m', 'merlin', 'scenario', 'one_follower', '--free-run',
+                          '--rate', '1', '--fault', 'kill:merlin9/follower@3', '--out',
+                          str(tmp_path / 'run')], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 1, out.stderr
+    assert ("'merlin9_follower' is not a process of this run; the processes are sim, "
+            'merlin1_leader, merlin2_delay_buffer, merlin2_follower, monitor') in out.stderr
+    assert list((tmp_path / 'run' / 'logs').glob('*.log')) == []      # nothing started
