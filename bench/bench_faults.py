@@ -110,6 +110,15 @@ def bench_follower(tmp):
           f't = {back["t"]:.2f} s (wall {back["wall"] - kill["wall"]:.2f} s later)')
     print(f'  merlin2 after the kill: max |rho - rho_d| {np.abs(e_rho[sel]).max():.3f} m, '
           f'max |alpha - alpha_d| {np.abs(e_alpha[sel]).max():.3f} rad')
+    from merlin_formation.record import read_status
+    status = [(t, x) for t, x in read_status(tmp / 'follower' / 'bag', ['merlin2'])['merlin2']
+              if t >= back['t']]
+    first = status[0][0] if status else None
+    ok = next((t for t, x in status if x == 'ok'), None)
+    since = None if first is None else first - back['t']
+    print(f'  the restarted follower reported first {fmt(since)}'
+          f' after the restart ({status[0][1] if status else "-"}), tracking (status ok) '
+          f'{fmt(None if ok is None else ok - back["t"])} after it')
     rec = FF.reconvergence(errors['merlin2'], back['t'])
     print(f'  merlin2 re-converged (|e_rho| < {FF.RHO_TOL} m, |e_alpha| < {FF.ALPHA_TOL} rad to '
           f'the end) {fmt(rec)} after the restart')
