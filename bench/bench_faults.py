@@ -30,7 +30,11 @@ node in its own process; figures from the MCAP recording
 * ``agent``: merlin2's convoy agent killed at 3 s, restarted at 5 s: the
   ring's recovery (``bench/bench_convoy_faults.py``'s definition).
 
-    .venv/bin/python bench/bench_faults.py [--only follower,leader,host,loss,target,agent]
+* ``link``: with ``--hosts`` (root), merlin5's host link down from
+  t = 12 s to 15 s: how soon its car stops, its re-convergence after the
+  link returns, the other followers' errors.
+
+    .venv/bin/python bench/bench_faults.py [--only follower,leader,host,loss,target,agent,link]
 """
 import argparse
 import json
@@ -249,8 +253,42 @@ def bench_convoy_agent(tmp):
     print('  its neighbours said: ' + ' | '.join(dict.fromkeys(said)))
 
 
+def bench_link(tmp):
+    """``--hosts``: merlin5's host link down from t = 12 s to 15 s (needs root)."""
+    from merlin.sim.hosts import missing_privileges
+    why = missing_privileges()
+    if why:
+        print(f'\n## link down: skipped: {why}')
+        return
+    scn = S.load('v_formation')
+    s, cmd, wall = scenario(['v_formation', '--hosts', '--free-run', '--rate', '1',
+                             '--duration', '40', '--fault', 'link_down:merlin5@12',
+                             '--fault', 'link_up:merlin5@15'], tmp / 'link')
+    down, up = fired(s, 'link_down:merlin5@12'), fired(s, 'link_up:merlin5@15')
+    bag = tmp / 'link' / 'bag'
+    print(f'\n## a robot host link down for 3 s  ({wall:.0f} s wall, real-time factor '
+          f'{s["real_time_factor"]:.2f})\n$ {cmd}')
+    print(f'  link down at t = {down["t"]:.2f} s, up at t = {up["t"]:.2f} s')
+    from merlin.sim.record import read_odometry
+    odom = read_odometry(bag, ['merlin5'])['merlin5']
+    moving = odom[(odom[:, 0] > down['t']) & (np.abs(odom[:, 4]) > 1e-9)]
+    still = moving[moving[:, 0] < up['t']]
+    last = still[-1, 0] - down['t'] if len(still) else 0.0
+    print(f'  merlin5 car: last moving odometry {fmt(last)} after the link went down (the '
+          'sim stops it after cmd_timeout)')
+    errors = FF.formation_errors(bag, scn)
+    print(f'  merlin5 re-converged (|e_rho| < {FF.RHO_TOL} m, |e_alpha| < {FF.ALPHA_TOL} rad '
+          f'to the end) {fmt(FF.reconvergence(errors["merlin5"], up["t"]))} after the link '
+          'returned')
+    for f in FOLLOWERS[:3]:
+        r, a = FF.after_settling(errors[f], scn.settle_time)
+        print(f'  {f} (its link up) after settling: max |rho - rho_d| {r:.4f} m, '
+              f'max |alpha - alpha_d| {a:.4f} rad')
+
+
 BENCHES = {'follower': bench_follower, 'leader': bench_leader, 'host': bench_host,
-           'loss': bench_loss, 'target': bench_convoy_target, 'agent': bench_convoy_agent}
+           'loss': bench_loss, 'target': bench_convoy_target, 'agent': bench_convoy_agent,
+           'link': bench_link}
 
 
 def main():

@@ -75,6 +75,28 @@ def test_a_schedule_that_cannot_run_is_refused_at_start(texts, words):
         assert w in str(exc.value)
 
 
+@pytest.mark.parametrize('texts, hosts, words', [
+    (['link_down:merlin5@3'], None, ['link_down needs --hosts']),
+    (['link_down:merlin9@3'], ['merlin2', 'merlin5'],
+     ["'merlin9' is not a robot host of this run", 'the robot hosts are merlin2, merlin5']),
+    (['link_down:station@3'], ['merlin2', 'merlin5'], ["'station' is not a robot host"]),
+    (['link_up:merlin5@3'], ['merlin5'], ['merlin5 is up at t = 3 s', 'link_up needs it down']),
+    (['link_down:merlin5@3', 'link_down:merlin5@4'], ['merlin5'], ['merlin5 is down at t = 4 s']),
+])
+def test_a_link_fault_names_a_robot_host_and_alternates(texts, hosts, words):
+    with pytest.raises(ValueError) as exc:
+        F.check_faults(F.parse_faults(texts), LABELS, duration=30.0, hosts=hosts)
+    for w in words:
+        assert w in str(exc.value)
+
+
+def test_link_faults_and_process_faults_of_one_robot_are_independent():
+    faults = F.parse_faults(['link_down:merlin2@1', 'kill:merlin2_follower@2',
+                             'link_up:merlin2@3', 'restart:merlin2_follower@4'])
+    assert F.check_faults(faults, LABELS, hosts=['merlin2']) == faults
+    assert [f.kind for f in faults] == ['link_down', 'kill', 'link_up', 'restart']
+
+
 def test_a_frozen_process_can_be_killed_and_restarted():
     F.check_faults(F.parse_faults(['freeze:monitor@1', 'kill:monitor@2', 'restart:monitor@3',
                                    'freeze:monitor@4', 'thaw:monitor@5']), LABELS)

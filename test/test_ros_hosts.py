@@ -25,6 +25,7 @@ import sys
 import time
 
 from merlin.sim import hosts as H
+import numpy as np
 import pytest
 
 from rosutil import alive
@@ -161,6 +162,55 @@ def test_convoy_across_namespaces_in_real_time_keeps_the_ring(tmp_path):
         code = run.wait(timeout=300)
     assert code == 0, run.explain(f'merlin scenario exited with {code}')
     assert_clear_and_spread(run, ['merlin1', 'merlin2', 'merlin3'], live=[0, 1, 2])
+
+
+@needs_root
+def test_a_robots_link_down_for_3_s_stops_only_that_robot_and_it_recovers(tmp_path):
+    """
+    merlin5's host link goes down (veth down) for 3 s in a real-time V formation.
+
+    Its car stops (the sim at the station gets no command: ``cmd_timeout``)
+    and its follower stops (no odometry reaches it: ``own_timeout``); the
+    other robots carry on, their reports arriving throughout, all ``ok``;
+    after the link returns merlin5 re-converges (within 5 cm and 0.05 rad to
+    the end of the run).
+    """
+    from merlin_formation import scenario as FS
+    from merlin_formation.faults import after_settling, formation_errors, reconvergence
+    from merlin_formation.record import read_odometry, read_status
+    others = ['merlin2', 'merlin3', 'merlin4']
+    with Run(tmp_path, 'v_formation', '--hosts', '--free-run', '--rate', '1', '--duration',
+             '40', '--fault', 'link_down:merlin5@12', '--fault', 'link_up:merlin5@15') as run:
+        code = run.wait(timeout=300)
+    assert code == 0, run.explain(f'merlin scenario exited with {code}')
+    got = json.loads(run.stdout)
+    assert [f['kind'] for f in got['faults']] == ['link_down', 'link_up'], got['faults']
+    t_down, t_up = got['faults'][0]['t'], got['faults'][1]['t']
+    sim_log = (run.out / 'logs' / 'sim.log').read_text()
+    stale = re.findall(r'\[sim\]: (\w+): command stale', sim_log)
+    assert stale == ['merlin5'], run.explain(f'stale commands of {stale}')
+    assert 'own odometry silent' in (run.out / 'logs' / 'merlin5_follower.log').read_text()
+    for f in others:
+        assert 'silent' not in (run.out / 'logs' / f'{f}_follower.log').read_text(), f
+    bag = run.out / 'bag'
+    # merlin5's car stood still from cmd_timeout (0.5 s) + a step after the fault
+    odom = read_odometry(bag, ['merlin5'])['merlin5']
+    still = odom[(odom[:, 0] > t_down + 0.7) & (odom[:, 0] < t_up)]
+    assert len(still) >= 15 and np.ptp(still[:, 1]) == 0.0 and np.ptp(still[:, 2]) == 0.0, \
+        run.explain('merlin5 kept moving')
+    # the others' reports kept arriving through the outage, every one ok
+    status = read_status(bag, others)
+    for f in others:
+        during = [(t, st) for t, st in status[f] if t_down - 1.0 <= t <= t_up + 1.0]
+        stamps = np.array([t for t, _ in during])
+        assert len(during) >= 40 and np.diff(stamps).max() < 0.5, (f, stamps)
+        assert {st for _, st in during} == {'ok'}, (f, during)
+    scn = FS.load('v_formation')
+    errors = formation_errors(bag, scn)
+    for f in others:
+        assert max(after_settling(errors[f], scn.settle_time)) < 0.05, f
+    back = reconvergence(errors['merlin5'], t_up)
+    assert back is not None, run.explain('merlin5 did not re-converge')
 
 
 def _start_and_wait_for_steps(tmp_path):

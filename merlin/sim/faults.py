@@ -12,7 +12,11 @@ A fault is ``KIND:PROCESS@T``: at sim time ``T`` [s] the runner does
     start the same node again (same arguments, same params file) after a
     ``kill``; a restarted follower rebuilds its history from fresh odometry;
 ``freeze`` / ``thaw``
-    SIGSTOP / SIGCONT: a process that hangs and comes back.
+    SIGSTOP / SIGCONT: a process that hangs and comes back;
+``link_down`` / ``link_up``
+    with ``--hosts``, ``PROCESS`` names a robot's host (``merlin5``): its
+    link to the bridge goes down (no frame in or out, as a robot out of
+    radio range) and comes back.
 
     merlin scenario v_formation --free-run --rate 1 \
         --fault kill:merlin2/follower@10 --fault restart:merlin2/follower@12
@@ -30,11 +34,14 @@ import math
 import numpy as np
 
 #: Fault kinds, in the order the help lists them.
-KINDS = ('kill', 'restart', 'freeze', 'thaw')
-#: What each kind needs the process to be in, and what it leaves it in.
+KINDS = ('kill', 'restart', 'freeze', 'thaw', 'link_down', 'link_up')
+#: The kinds done to a host's network link (``--hosts``) rather than to a process.
+LINK_KINDS = ('link_down', 'link_up')
+#: What each kind needs the process (or link) to be in, and what it leaves it in.
 _NEEDS = {'kill': ('running', 'frozen'), 'restart': ('killed',), 'freeze': ('running',),
-          'thaw': ('frozen',)}
-_LEAVES = {'kill': 'killed', 'restart': 'running', 'freeze': 'frozen', 'thaw': 'running'}
+          'thaw': ('frozen',), 'link_down': ('up',), 'link_up': ('down',)}
+_LEAVES = {'kill': 'killed', 'restart': 'running', 'freeze': 'frozen', 'thaw': 'running',
+           'link_down': 'down', 'link_up': 'up'}
 SYNTAX = 'KIND:PROCESS@T with KIND one of ' + ', '.join(KINDS) + ' and T >= 0 [s of sim time]'
 
 
@@ -87,14 +94,15 @@ def parse_faults(texts):
     return sorted((parse_fault(t) for t in texts), key=lambda f: f.at)
 
 
-def check_faults(faults, labels, station=('sim', 'compose0'), duration=None):
+def check_faults(faults, labels, station=('sim', 'compose0'), duration=None, hosts=None):
     """
     Refuse a schedule that cannot run; return ``faults`` unchanged.
 
     Every label must be a process of this run (the error lists them), not
     the station, each fault must fit the state the earlier ones leave the
     process in (``restart`` only after ``kill``, ``thaw`` only after
-    ``freeze``) and fire before the end (``duration`` [s]).
+    ``freeze``) and fire before the end (``duration`` [s]).  A link fault
+    names one of the robot ``hosts`` (``None``: the run has no hosts).
 
     Raises
     ------
@@ -105,7 +113,14 @@ def check_faults(faults, labels, station=('sim', 'compose0'), duration=None):
     labels = list(labels)
     state = {}
     for f in faults:
-        if f.label not in labels:
+        if f.kind in LINK_KINDS:
+            if hosts is None:
+                raise ValueError(f'--fault {f.text()}: {f.kind} needs --hosts (each robot on '
+                                 'a host of its own)')
+            if f.label not in hosts:
+                raise ValueError(f"--fault {f.text()}: '{f.label}' is not a robot host of "
+                                 f"this run; the robot hosts are {', '.join(hosts)}")
+        elif f.label not in labels:
             raise ValueError(f"--fault {f.text()}: '{f.label}' is not a process of this run; "
                              f"the processes are {', '.join(labels)}")
         if f.label in station:
@@ -114,11 +129,12 @@ def check_faults(faults, labels, station=('sim', 'compose0'), duration=None):
         if duration is not None and f.at >= duration:
             raise ValueError(f'--fault {f.text()}: t = {f.at:g} s must be < the duration '
                              f'{duration:g} s')
-        now = state.get(f.label, 'running')
+        key = (f.kind in LINK_KINDS, f.label)
+        now = state.get(key, 'up' if key[0] else 'running')
         if now not in _NEEDS[f.kind]:
             raise ValueError(f'--fault {f.text()}: {f.label} is {now} at t = {f.at:g} s; '
                              f'{f.kind} needs it {" or ".join(_NEEDS[f.kind])}')
-        state[f.label] = _LEAVES[f.kind]
+        state[key] = _LEAVES[f.kind]
     return faults
 
 

@@ -76,8 +76,10 @@ def parse_args(argv):
     ap.add_argument('--fault', action='append', default=[], metavar='KIND:PROCESS@T',
                     help='fault tests (with --free-run): at sim time T do KIND (kill, restart, '
                          'freeze, thaw) to the node process PROCESS (its log name, e.g. '
-                         'merlin2_follower or merlin2/follower); repeat for more; each is '
-                         'recorded in the summary (key "faults"); see merlin/sim/faults.py')
+                         'merlin2_follower or merlin2/follower), or with --hosts link_down / '
+                         'link_up to a robot host (link_down:merlin5@10); repeat for more; '
+                         'each is recorded in the summary (key "faults"); see '
+                         'merlin/sim/faults.py')
     ap.add_argument('--offline', action='store_true',
                     help='run the offline simulator instead of ROS nodes')
     ap.add_argument('--no-record', action='store_true', help='do not write the MCAP bag')
@@ -123,7 +125,8 @@ class Processes:
         if self.network is not None:
             from merlin.sim.hosts import placement
             host = placement(spec, self.station)
-            self.network.host(host).nodes.append(label)
+            if label not in self.network.host(host).nodes:     # not again when restarted
+                self.network.host(host).nodes.append(label)
             cmd = self.network.wrap(cmd, host)
         logf = open(self.out / 'logs' / f'{label}.log', 'w')
         # the node stops if this runner dies (merlin.cli.die_with_parent)
@@ -264,6 +267,17 @@ HOSTS_PROFILE = """<?xml version="1.0" encoding="UTF-8"?>
 """
 
 
+def robot_hosts(scn, specs):
+    """Return the robot hosts of ``--hosts`` (every host but the station), in start order."""
+    from merlin.sim.hosts import placement
+    robots = []
+    for spec in specs:
+        h = placement(spec, scn.controller.STATION)
+        if h != 'station' and h not in robots:
+            robots.append(h)
+    return robots
+
+
 def hosts_network(scn, specs, args, out):
     """
     ``--hosts``: build the namespaces (station, each robot, discovery servers) and the DDS setup.
@@ -271,13 +285,8 @@ def hosts_network(scn, specs, args, out):
     Replaces the localhost profile and ``ROS_AUTOMATIC_DISCOVERY_RANGE``
     of every process (this one included: the recorder runs in the station).
     """
-    from merlin.sim.hosts import Network, placement
-    station = scn.controller.STATION
-    robots = []
-    for spec in specs:
-        h = placement(spec, station)
-        if h != 'station' and h not in robots:
-            robots.append(h)
+    from merlin.sim.hosts import Network
+    robots = robot_hosts(scn, specs)
     servers = ['discovery'] + (['discovery_backup'] if args.discovery_backup else []) \
         if args.discovery_server else []
     net = Network(['station'] + robots + servers).create()
@@ -372,7 +381,8 @@ def run_ros(scn, args, out):
     # the sim starts once /clock has every reader: the nodes on sim time and the
     # recorder (progress; a short lockstep run could otherwise end before it matched)
     specs = node_specs((('expect_clock_subscribers', clock_readers(node_specs()) + 1),))
-    schedule = fault_schedule(args, specs, duration)
+    schedule = fault_schedule(args, specs, duration,
+                              robot_hosts(scn, specs) if args.hosts else None)
     net = None
     if args.hosts:
         net, servers = hosts_network(scn, specs, args, out)
@@ -423,7 +433,7 @@ def run_ros(scn, args, out):
                 log(args.quiet, f'[scenario] process {label} exited with code {code} at '
                     f't = {rec.t:.2f} s; going on (--keep-going)')
             fire_faults(schedule, procs, specs, scn.params_file, rec.t,
-                        time.monotonic() - t_wall0, exited, args.quiet)
+                        time.monotonic() - t_wall0, exited, args.quiet, net)
             now = time.monotonic()
             if now - t_wall0 > args.timeout:
                 raise RuntimeError(f'timed out after {args.timeout} s wall at t = {rec.t:.2f} s')
@@ -494,11 +504,11 @@ def spec_label(spec):
                           + spec.name)
 
 
-def fault_schedule(args, specs, duration):
+def fault_schedule(args, specs, duration, hosts=None):
     """Return the run's :class:`merlin.sim.faults.FaultSchedule`; refuse a process not in it."""
     try:
         faults = F.check_faults(F.parse_faults(args.fault), [spec_label(s) for s in specs],
-                                duration=duration)
+                                duration=duration, hosts=hosts)
     except ValueError as exc:
         raise RuntimeError(str(exc)) from None
     return F.FaultSchedule(faults)
@@ -508,9 +518,14 @@ def _entry(procs, label):
     return next(e for e in procs.procs if e[0] == label)
 
 
-def fire_faults(schedule, procs, specs, params_file, t, wall, exited, quiet):
+def fire_faults(schedule, procs, specs, params_file, t, wall, exited, quiet, net=None):
     """Do every fault due at sim time ``t``; record each (sim and wall time, pid, exit code)."""
     for fault in schedule.due(t):
+        if fault.kind in F.LINK_KINDS:
+            net.link(fault.label, up=fault.kind == 'link_up')
+            schedule.record(fault, t, wall)
+            log(quiet, f'[scenario] fault {fault.text()} fired at t = {t:.2f} s')
+            continue
         _, p, logf = _entry(procs, fault.label)
         code = None
         if fault.kind == 'kill':
