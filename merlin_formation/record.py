@@ -5,13 +5,10 @@ Formation readers of an MCAP recording (the writer is :mod:`merlin.sim.record`);
 :func:`formation_series` computes the true outputs (3.1) from the recorded
 odometry, for plots and the lockstep tests.
 """
-from pathlib import Path
-
-from merlin.sim.record import read_odometry, TYPESTORE  # noqa: F401 - re-exported
+from merlin.sim.record import read_odometry, read_rows, stamp_of, TYPESTORE  # noqa: F401
 from merlin_formation.model import formation_outputs, State
 
 import numpy as np
-from rosbags.highlevel import AnyReader
 
 
 def read_formation(path, followers, keys=('leader_stamp', 'delay')):
@@ -21,23 +18,20 @@ def read_formation(path, followers, keys=('leader_stamp', 'delay')):
     The values are the follower's own per-step report (``repr`` floats, so
     exact); a missing or non-numeric value reads as NaN.
     """
-    rows = {f: [] for f in followers}
-    topics = {f'/{f}/formation': f for f in followers}
-    with AnyReader([Path(path)], default_typestore=TYPESTORE) as reader:
-        conns = [c for c in reader.connections if c.topic in topics]
-        for conn, _, raw in reader.messages(connections=conns):
-            m = reader.deserialize(raw, conn.msgtype)
-            if not m.status:
-                continue
-            kv = {v.key: v.value for v in m.status[0].values}
-            row = [m.header.stamp.sec + m.header.stamp.nanosec * 1e-9]
-            for k in keys:
-                try:
-                    row.append(float(kv.get(k, 'nan')))
-                except ValueError:
-                    row.append(float('nan'))
-            rows[topics[conn.topic]].append(row)
-    return {f: np.array(sorted(v)).reshape(-1, 1 + len(keys)) for f, v in rows.items()}
+    def row(m):
+        if not m.status:
+            return None
+        kv = {v.key: v.value for v in m.status[0].values}
+        return (stamp_of(m),) + tuple(_number(kv.get(k, 'nan')) for k in keys)
+    rows = read_rows(path, {f'/{f}/formation': f for f in followers}, row)
+    return {f: np.array(v).reshape(-1, 1 + len(keys)) for f, v in rows.items()}
+
+
+def _number(text):
+    try:
+        return float(text)
+    except ValueError:
+        return float('nan')
 
 
 def formation_series(odom, links):
@@ -65,28 +59,16 @@ def read_commands(path, robots):
     ``watchdog`` is 1 for a watchdog's stop (``frame_id: watchdog``), else 0;
     rows are in stamp order.
     """
-    rows = {r: [] for r in robots}
-    topics = {f'/{r}/cmd_vel': r for r in robots}
-    with AnyReader([Path(path)], default_typestore=TYPESTORE) as reader:
-        conns = [c for c in reader.connections if c.topic in topics]
-        for conn, _, raw in reader.messages(connections=conns):
-            m = reader.deserialize(raw, conn.msgtype)
-            rows[topics[conn.topic]].append((
-                m.header.stamp.sec + m.header.stamp.nanosec * 1e-9, m.twist.linear.x,
-                m.twist.angular.z, float(m.header.frame_id == 'watchdog')))
-    return {r: np.array(sorted(v)).reshape(-1, 4) for r, v in rows.items()}
+    rows = read_rows(path, {f'/{r}/cmd_vel': r for r in robots},
+                     lambda m: (stamp_of(m), m.twist.linear.x, m.twist.angular.z,
+                                float(m.header.frame_id == 'watchdog')))
+    return {r: np.array(v).reshape(-1, 4) for r, v in rows.items()}
 
 
 def read_status(path, followers):
     """``{follower: [(t, status), ...]}`` from ``/<f>/formation``, in stamp order."""
-    rows = {f: [] for f in followers}
-    topics = {f'/{f}/formation': f for f in followers}
-    with AnyReader([Path(path)], default_typestore=TYPESTORE) as reader:
-        conns = [c for c in reader.connections if c.topic in topics]
-        for conn, _, raw in reader.messages(connections=conns):
-            m = reader.deserialize(raw, conn.msgtype)
-            if m.status:
-                kv = {v.key: v.value for v in m.status[0].values}
-                rows[topics[conn.topic]].append(
-                    (m.header.stamp.sec + m.header.stamp.nanosec * 1e-9, kv.get('status', '')))
-    return {f: sorted(v) for f, v in rows.items()}
+    def row(m):
+        if not m.status:
+            return None
+        return stamp_of(m), {v.key: v.value for v in m.status[0].values}.get('status', '')
+    return read_rows(path, {f'/{f}/formation': f for f in followers}, row)

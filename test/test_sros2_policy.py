@@ -406,13 +406,18 @@ def test_live_graph_is_exactly_what_the_policy_grants(name, tmp_path, monkeypatc
             assert policy[fqn][0] == f'/merlin/{r}' and fqn.startswith(f'/{r}/'), (r, fqn)
         ok = True
     finally:
-        for n in ex.get_nodes():
-            n.destroy_node()
-        ex.shutdown()
-        rclpy.try_shutdown()
-        procs.stop(grace=5.0)
-        if not ok:
-            log_tails(procs)
+        shut_down(rclpy, ex, procs, ok)
+
+
+def shut_down(rclpy, ex, procs, ok):
+    """Destroy the probe's nodes, stop every process; print their log tails after a failure."""
+    for n in ex.get_nodes():
+        n.destroy_node()
+    ex.shutdown()
+    rclpy.try_shutdown()
+    procs.stop(grace=5.0)
+    if not ok:
+        log_tails(procs)
 
 
 @pytest.mark.ros
@@ -454,10 +459,4 @@ def test_live_graph_of_a_real_robot_is_exactly_its_enclave(tmp_path, monkeypatch
         assert pubs == {'/merlin2/follower'}
         ok = True
     finally:
-        for n in ex.get_nodes():
-            n.destroy_node()
-        ex.shutdown()
-        rclpy.try_shutdown()
-        procs.stop(grace=5.0)
-        if not ok:
-            log_tails(procs)
+        shut_down(rclpy, ex, procs, ok)

@@ -39,18 +39,37 @@ class BagWriter:
         self._w.close()
 
 
+def stamp_of(msg):
+    """Return the header stamp of ``msg`` [s]."""
+    return msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+
+
+def read_rows(path, topic_of, row):
+    """
+    Read a recording into ``{key: [row, ...]}``, the rows sorted (by stamp first).
+
+    ``topic_of`` maps each topic to read to its key; ``row(msg)`` turns a
+    deserialized message into a tuple that starts with its stamp [s], or
+    ``None`` to skip it.  Every reader of this package goes through here.
+    """
+    rows = {k: [] for k in topic_of.values()}
+    with AnyReader([Path(path)], default_typestore=TYPESTORE) as reader:
+        conns = [c for c in reader.connections if c.topic in topic_of]
+        for conn, _, raw in reader.messages(connections=conns):
+            r = row(reader.deserialize(raw, conn.msgtype))
+            if r is not None:
+                rows[topic_of[conn.topic]].append(r)
+    return {k: sorted(v) for k, v in rows.items()}
+
+
+def _odometry_row(m):
+    q = m.pose.pose.orientation
+    yaw = np.arctan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+    return (stamp_of(m), m.pose.pose.position.x, m.pose.pose.position.y, yaw,
+            m.twist.twist.linear.x, m.twist.twist.angular.z)
+
+
 def read_odometry(path, robots):
     """``{robot: (K, 6) array of t, x, y, theta, v, omega}`` from ``/<robot>/odom``."""
-    rows = {r: [] for r in robots}
-    topics = {f'/{r}/odom': r for r in robots}
-    with AnyReader([Path(path)], default_typestore=TYPESTORE) as reader:
-        conns = [c for c in reader.connections if c.topic in topics]
-        for conn, _, raw in reader.messages(connections=conns):
-            m = reader.deserialize(raw, conn.msgtype)
-            q = m.pose.pose.orientation
-            yaw = np.arctan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
-            t = m.header.stamp.sec + m.header.stamp.nanosec * 1e-9
-            rows[topics[conn.topic]].append((t, m.pose.pose.position.x, m.pose.pose.position.y,
-                                             yaw, m.twist.twist.linear.x,
-                                             m.twist.twist.angular.z))
-    return {r: np.array(sorted(v)).reshape(-1, 6) for r, v in rows.items()}
+    rows = read_rows(path, {f'/{r}/odom': r for r in robots}, _odometry_row)
+    return {r: np.array(v).reshape(-1, 6) for r, v in rows.items()}

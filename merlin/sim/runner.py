@@ -192,30 +192,28 @@ class Processes:
         return text
 
 
-FASTDDS_PROFILE = """<?xml version="1.0" encoding="UTF-8"?>
-<!-- Written by merlin scenario.  With ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST,
-     Fast DDS announces itself to the first 4 participant ports of 127.0.0.1
-     only, so two processes that both started late never discover each other.
-     This widens that range to cover every process of the scenario and keeps
-     shared memory for the data. -->
+def fastdds_profile(comment, transports):
+    """
+    Return a Fast DDS profile (XML) that makes ``transports`` every participant's only ones.
+
+    ``transports`` are ``(id, type, extra XML)``, in the order of preference.
+    """
+    desc = ''.join(f"""
+      <transport_descriptor>
+        <transport_id>{tid}</transport_id>
+        <type>{kind}</type>{extra}
+      </transport_descriptor>""" for tid, kind, extra in transports)
+    user = ''.join(f"""
+          <transport_id>{tid}</transport_id>""" for tid, _, _ in transports)
+    return f"""<?xml version="1.0" encoding="UTF-8"?>
+<!-- {comment} -->
 <dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <profiles>
-    <transport_descriptors>
-      <transport_descriptor>
-        <transport_id>merlin_udp</transport_id>
-        <type>UDPv4</type>
-        <maxInitialPeersRange>{peers}</maxInitialPeersRange>
-      </transport_descriptor>
-      <transport_descriptor>
-        <transport_id>merlin_shm</transport_id>
-        <type>SHM</type>
-      </transport_descriptor>
+    <transport_descriptors>{desc}
     </transport_descriptors>
     <participant profile_name="merlin_scenario" is_default_profile="true">
       <rtps>
-        <userTransports>
-          <transport_id>merlin_shm</transport_id>
-          <transport_id>merlin_udp</transport_id>
+        <userTransports>{user}
         </userTransports>
         <useBuiltinTransports>false</useBuiltinTransports>
       </rtps>
@@ -223,6 +221,29 @@ FASTDDS_PROFILE = """<?xml version="1.0" encoding="UTF-8"?>
   </profiles>
 </dds>
 """
+
+
+def localhost_profile(peers):
+    """Return the profile of a run on one machine: shared memory, ``peers`` localhost ports."""
+    return fastdds_profile(
+        """Written by merlin scenario.  With ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST,
+     Fast DDS announces itself to the first 4 participant ports of 127.0.0.1
+     only, so two processes that both started late never discover each other.
+     This widens that range to cover every process of the scenario and keeps
+     shared memory for the data.""",
+        [('merlin_shm', 'SHM', ''),
+         ('merlin_udp', 'UDPv4', f"""
+        <maxInitialPeersRange>{peers}</maxInitialPeersRange>""")])
+
+
+def hosts_profile():
+    """Return the profile of a run across hosts (``--hosts``): UDP only."""
+    return fastdds_profile(
+        """Written by merlin scenario for its hosts option.  Every host is a network
+     namespace of its own: UDP only (no shared memory, which would pass the
+     network by), discovery by multicast on the run's bridge, or by the
+     discovery server that ROS_DISCOVERY_SERVER names.""",
+        [('merlin_udp', 'UDPv4', '')])
 
 
 def dds_environment(out, processes):
@@ -236,35 +257,9 @@ def dds_environment(out, processes):
             or os.environ.get('FASTDDS_DEFAULT_PROFILES_FILE'):
         return None
     path = (out / 'fastdds_profile.xml').resolve()
-    path.write_text(FASTDDS_PROFILE.format(peers=max(32, 2 * processes + 8)))
+    path.write_text(localhost_profile(max(32, 2 * processes + 8)))
     os.environ['FASTRTPS_DEFAULT_PROFILES_FILE'] = str(path)
     return path
-
-
-HOSTS_PROFILE = """<?xml version="1.0" encoding="UTF-8"?>
-<!-- Written by merlin scenario for its hosts option.  Every host is a network namespace of
-     its own: UDP only (no shared memory, which would pass the network by),
-     discovery by multicast on the run's bridge, or by the discovery server
-     that ROS_DISCOVERY_SERVER names. -->
-<dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
-  <profiles>
-    <transport_descriptors>
-      <transport_descriptor>
-        <transport_id>merlin_udp</transport_id>
-        <type>UDPv4</type>
-      </transport_descriptor>
-    </transport_descriptors>
-    <participant profile_name="merlin_hosts" is_default_profile="true">
-      <rtps>
-        <userTransports>
-          <transport_id>merlin_udp</transport_id>
-        </userTransports>
-        <useBuiltinTransports>false</useBuiltinTransports>
-      </rtps>
-    </participant>
-  </profiles>
-</dds>
-"""
 
 
 def robot_hosts(scn, specs):
@@ -291,7 +286,7 @@ def hosts_network(scn, specs, args, out):
         if args.discovery_server else []
     net = Network(['station'] + robots + servers).create()
     path = (out / 'fastdds_profile.xml').resolve()
-    path.write_text(HOSTS_PROFILE)
+    path.write_text(hosts_profile())
     os.environ['FASTRTPS_DEFAULT_PROFILES_FILE'] = str(path)
     os.environ.pop('FASTDDS_DEFAULT_PROFILES_FILE', None)
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'SUBNET'
