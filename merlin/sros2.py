@@ -144,6 +144,8 @@ INTERFACES = {
         E('sub', 'leader/odom', lambda v: not _relative(v), '`source: leader`'),
         E('sub', 'leader/odom', lambda v: not _relative(v) and _lockstep(v)
           and v.get('leader_acked'), '`source: leader`, `lockstep`, `leader_acked`', suffix=ACK),
+        E('sub', 'leader/formation', lambda v: bool(v.get('leader_reports')),
+          '`leader_reports`'),
         E('sub', 'target/pose', _relative, '`source: relative`'),
         E('sub', 'target/pose', lambda v: _relative(v) and _lockstep(v) and v.get('leader_acked'),
           '`source: relative`, `lockstep`, `leader_acked`', suffix=ACK),
@@ -402,16 +404,17 @@ def interfaces(scn, specs=None):
     return nodes + [operator_interface(nodes)]
 
 
-def robot_specs(robot, leader, delay=True):
+def robot_specs(robot, leader, delay=True, leader_reports=False):
     """Return the node specs of one real robot (``launch/robot.launch.py``): bridge, follower."""
     from merlin_formation.scenario import robot_specs as specs
     try:
-        return specs(robot, leader, delay)
+        return specs(robot, leader, delay, leader_reports)
     except ValueError as exc:
         raise PolicyError(str(exc)) from None
 
 
-def robot_interfaces(robot, leader, delay=True, params_file=None, bridge_params_file=None):
+def robot_interfaces(robot, leader, delay=True, params_file=None, bridge_params_file=None,
+                     leader_reports=False):
     """
     Every node of one real robot, as ``launch/robot.launch.py`` starts it, in its enclave.
 
@@ -428,7 +431,7 @@ def robot_interfaces(robot, leader, delay=True, params_file=None, bridge_params_
         docs[k] = yaml.safe_load(f.read_text()) or {}
     name = str(robot).strip('/')
     return [interface(s, docs['bridge' if s.executable == 'bridge' else ''], [name])
-            for s in robot_specs(robot, leader, delay)]
+            for s in robot_specs(robot, leader, delay, leader_reports)]
 
 
 def _topics(profile, names, **attrs):
@@ -486,12 +489,14 @@ def policy_xml(scn):
                 '     node of the station, one for merlin param.')
 
 
-def robot_policy_xml(robot, leader, delay=True, params_file=None, bridge_params_file=None):
+def robot_policy_xml(robot, leader, delay=True, params_file=None, bridge_params_file=None,
+                     leader_reports=False):
     """Return the policy of one real robot's enclave (``merlin sros2_policy --robot``)."""
-    nodes = robot_interfaces(robot, leader, delay, params_file, bridge_params_file)
+    nodes = robot_interfaces(robot, leader, delay, params_file, bridge_params_file,
+                             leader_reports)
     # an XML comment may not hold a double hyphen: the options are named, not quoted
     command = f'merlin sros2_policy (robot {robot}, leader {leader}' + (
-        ')' if delay else ', no delay buffer)')
+        '' if delay else ', no delay buffer') + (', leader reports)' if leader_reports else ')')
     return _xml(nodes, f'robot {robot} (launch/robot.launch.py)', command,
                 f"The enclave {nodes[0].enclave}: {', '.join(n.name for n in nodes)}.")
 
@@ -534,6 +539,9 @@ def parse_args(argv):
     ap.add_argument('--leader', help='with --robot: the robot it follows')
     ap.add_argument('--no-delay', action='store_true', help='with --robot: no delay buffer '
                     '(robot.launch.py delay:=false)')
+    ap.add_argument('--leader-reports', action='store_true', help='with --robot: the leader is '
+                    'itself a follower; read its formation report (robot.launch.py '
+                    'leader_reports:=true)')
     ap.add_argument('--params-file', help='with --robot: of the follower and delay buffer '
                     '(default: config/merlin_experiment.yaml)')
     ap.add_argument('--bridge-params-file', help='with --robot: of the bridge (default: '
@@ -575,7 +583,7 @@ def main(args=None):
     try:
         if a.robot is not None:
             text = robot_policy_xml(a.robot, a.leader, not a.no_delay, a.params_file,
-                                    a.bridge_params_file)
+                                    a.bridge_params_file, a.leader_reports)
             return _write(text, a.out)
         scn = S.load(a.scenario)
         text = policy_xml(scn)

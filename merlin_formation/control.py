@@ -44,6 +44,19 @@ counted per step (``over_delay_max``) and per episode (``delay_spikes``);
 while it lasts :attr:`Follower.guarantee_holds` is false: the gains were
 certified by (3.15)/(3.23) for delays up to ``delay_max`` only.
 
+Cascades (docs/reliability_cascade.md)
+--------------------------------------
+A follower whose leader is itself a follower may also be fed the leader's
+own ``formation`` report (:meth:`Follower.on_upstream`, an
+:class:`Upstream`).  While the newest report is at most ``leader_timeout``
+old (by its stamp, against the receiver's time, rule 4) and says that the
+leader stopped because it lost *its* data (:data:`LOST_DATA`), the follower
+stops too, status :data:`UPSTREAM_STOPPED`, naming the robot where the data
+was lost (the root of the chain).  A leader's stop of its own choice
+(``too_close``) does not stop its followers: they see the car stop in its
+odometry.  Reports silent for longer than ``leader_timeout`` are ignored:
+the leader's odometry stays the primary input (a follower whose leader's
+controller died follows the stopped car, as without reports).
 """
 from dataclasses import dataclass, field
 import math
@@ -54,6 +67,16 @@ from merlin_formation.model import (finite_errors, formation_outputs, formation_
                                     saturate, wrap, yaw_rate)
 
 MODES = ('uncompensated', 'p', 'pd', 'predictor')
+#: ``Command.status`` of a follower stopped because its leader reported :data:`LOST_DATA`.
+UPSTREAM_STOPPED = 'upstream_stopped'
+#: The statuses of a leader's report that stop its followers: the leader stopped because it
+#: lost its own data, not by its own choice (``too_close`` is its choice; ``target_lost`` is
+#: :data:`merlin_formation.relative.TARGET_LOST`).
+LOST_DATA = ('stale', 'no_leader', 'no_history', 'target_lost', UPSTREAM_STOPPED)
+#: What :func:`upstream_text` says of each status of :data:`LOST_DATA` at the chain's root.
+LOST_TEXT = {'stale': 'leader data is stale', 'no_leader': 'leader data has not arrived',
+             'no_history': "own state at its leader's stamp is not stored",
+             'target_lost': 'target is lost'}
 #: The fields of a :class:`~merlin_formation.model.State` that must be finite.
 STATE_FIELDS = ('t', 'x', 'y', 'theta', 'v', 'omega')
 
@@ -227,6 +250,95 @@ def leader_twist(previous, newest, moved_tol=1e-6):
     return v, omega, True
 
 
+class UpstreamReport(NamedTuple):
+    """
+    One formation report of the leader (itself a follower), as :class:`Upstream` keeps it.
+
+    ``t`` [s] its stamp (the leader's step), ``source`` the leader robot,
+    ``status`` its ``Command.status``; ``root``, ``root_status`` the robot
+    where the data was lost and its status (the leader's own for a direct
+    loss, its report's ``upstream_root`` when it is itself
+    :data:`UPSTREAM_STOPPED`).
+    """
+
+    t: float
+    source: str
+    status: str
+    root: str
+    root_status: str
+
+
+def upstream_text(report):
+    """``leader merlin3 stopped (its leader data is stale)``: why a report stops the follower."""
+    what = LOST_TEXT.get(report.root_status, f'status {report.root_status}')
+    if report.root == report.source:
+        return f'leader {report.source} stopped (its {what})'
+    return f"leader {report.source} stopped (upstream: {report.root}'s {what})"
+
+
+class Upstream:
+    """
+    The leader's formation reports, for a follower whose leader is itself a follower.
+
+    :attr:`counts`: ``upstream_received``, ``upstream_nonfinite``,
+    ``upstream_future``, ``upstream_dropped_old`` (rule 2: not newer than the
+    newest accepted) for every report not used, ``upstream_stops`` (episodes
+    of :data:`UPSTREAM_STOPPED`) and ``upstream_silences`` (episodes of
+    reports older than ``leader_timeout``).
+    """
+
+    def __init__(self):
+        self.report = None      # the newest accepted UpstreamReport
+        self.stopping = False   # the newest check stopped the follower
+        self.silent = False     # the newest check found the newest report too old
+        self.counts = {'upstream_received': 0, 'upstream_nonfinite': 0, 'upstream_future': 0,
+                       'upstream_dropped_old': 0, 'upstream_stops': 0, 'upstream_silences': 0}
+
+    def on_report(self, report, reference, tolerance):
+        """
+        Keep ``report`` if its stamp is finite, not beyond ``reference + tolerance``, and newer.
+
+        ``reference`` [s]: :func:`receiver_time` (``None``: no future check);
+        ``tolerance`` [s]: ``future_tolerance``.  Returns whether it was kept.
+        """
+        c = self.counts
+        c['upstream_received'] += 1
+        try:
+            finite = math.isfinite(report.t)
+        except TypeError:
+            finite = False
+        if not finite:
+            c['upstream_nonfinite'] += 1
+            return False
+        if future_stamp(report.t, reference, tolerance):
+            c['upstream_future'] += 1
+            return False
+        if self.report is not None and report.t <= self.report.t:
+            c['upstream_dropped_old'] += 1
+            return False
+        self.report = report
+        return True
+
+    def check(self, now, timeout):
+        """
+        Return the report that stops the follower at ``now`` [s], or ``None``.
+
+        It stops it while it is at most ``timeout`` (``leader_timeout``) [s]
+        old and its status is in :data:`LOST_DATA`; older, it is ignored
+        (silence: the leader's odometry alone is followed).
+        """
+        r = self.report
+        silent = r is not None and now - r.t > timeout + 1e-9
+        if silent and not self.silent:
+            self.counts['upstream_silences'] += 1
+        self.silent = silent
+        stop = r is not None and not silent and r.status in LOST_DATA
+        if stop and not self.stopping:
+            self.counts['upstream_stops'] += 1
+        self.stopping = stop
+        return r if stop else None
+
+
 @dataclass(frozen=True)
 class Gains:
     """Gains of the laws (3.11)/(3.19): ``k`` [1/s], ``d`` [-] per channel."""
@@ -244,7 +356,8 @@ class Command(NamedTuple):
     ``status`` is ``'ok'`` or why the robot is stopped: ``'no_own_state'``,
     ``'no_leader'``, ``'stale'`` (leader older than leader_timeout),
     ``'no_history'`` (own state at the leader stamp not stored),
-    ``'too_close'`` (``rho < rho_min``).
+    ``'too_close'`` (``rho < rho_min``), :data:`UPSTREAM_STOPPED` (the
+    leader, itself a follower, reported that it lost its data).
     """
 
     t: float
@@ -318,10 +431,14 @@ class Follower:
     ``leader_dropped_old`` (rule 2; ``leader_duplicate`` the equal stamps
     among them), and the same for ``own_*``; ``over_delay_max`` (steps) and
     ``delay_spikes`` (episodes) for delays beyond ``delay_max``.
+
+    :attr:`upstream` (``None`` unless set to an :class:`Upstream`) holds the
+    leader's own formation reports, fed by :meth:`on_upstream`.
     """
 
-    def __init__(self, cfg):
+    def __init__(self, cfg, upstream=None):
         self.cfg = cfg
+        self.upstream = upstream
         self.history = StateHistory(cfg.leader_timeout + 1.0)
         self.leader = None
         self.leader_previous = None   # the accepted message before self.leader (predictor)
@@ -399,6 +516,25 @@ class Follower:
         assert accepted, state                # reject() checked that it is newer
         return True
 
+    def on_upstream(self, t, source, status, root='', root_status='', now=None, clock=None):
+        """
+        Feed the leader's formation report (stamp ``t`` [s], robot ``source``, its ``status``).
+
+        ``root``, ``root_status``: what the report names as the robot where
+        the data was lost, when ``status`` is :data:`UPSTREAM_STOPPED`
+        (otherwise the leader itself is the root).  ``now``, ``clock``: the
+        receiver's time, see :meth:`reject`.  Returns whether it was kept;
+        ``ValueError`` if :attr:`upstream` is not set.
+        """
+        if self.upstream is None:
+            raise ValueError('on_upstream: this follower has no Upstream (upstream = None)')
+        if status != UPSTREAM_STOPPED or not root:
+            root, root_status = source, status
+        own = self.history.newest
+        ref = receiver_time(own.t if own is not None else None, now, clock)
+        return self.upstream.on_report(UpstreamReport(t, source, status, root, root_status),
+                                       ref, self.cfg.future_tolerance)
+
     def _stop(self, now, status, **kw):
         self.counts['stopped_steps'] += 1
         return Command(now, 0.0, 0.0, 0.0, status, **kw)
@@ -419,6 +555,9 @@ class Follower:
         if delay > cfg.leader_timeout:
             self.over_delay = False                           # stopped: nothing to guarantee
             return self._stop(now, 'stale', delay=delay)
+        if self.upstream is not None and self.upstream.check(now, cfg.leader_timeout):
+            self.over_delay = False                           # stopped: nothing to guarantee
+            return self._stop(now, UPSTREAM_STOPPED, delay=delay)
         over = delay > cfg.delay_max + 1e-9
         if over:
             self.counts['over_delay_max'] += 1

@@ -60,6 +60,22 @@ if no valid one follows within ``own_timeout``).  While the measured delay
 exceeds ``delay_max`` the report says ``stability_guarantee: does not hold``
 at level WARN.  ``stamp_offset`` (free run only) injects clock skew: the
 node acts as if its clock were offset by that much.
+
+Cascades (docs/reliability_cascade.md): with ``leader_reports: true`` (set
+by ``merlin scenario`` for every follower whose leader is itself a
+follower, remapped to ``/<leader>/formation``) the follower also subscribes
+``leader/formation`` (``DiagnosticArray``, the leader's own report, one per
+leader step).  In free run, while the newest report is at most
+``leader_timeout`` old and says that the leader stopped because it lost its
+data (``stale``, ``no_leader``, ``no_history``, ``target_lost``,
+``upstream_stopped``), the follower stops with status ``upstream_stopped``
+and says once which robot lost its data; it resumes on the first own step
+after a report that says otherwise, or after ``leader_timeout`` of silence
+(then it follows the leader's odometry alone).  Its report carries
+``upstream_status``, ``upstream_root``, ``upstream_root_status`` and the
+``upstream_*`` counts.  In lockstep the reports are counted
+(``upstream_ignored``) and ignored: a lockstep run has no stale data, and
+the step protocol does not order reports with the steps.
 """
 import math
 import time
@@ -72,7 +88,7 @@ from merlin.ros_util import (check_parked, declare_table, DiagReport, fill_cmd, 
                              set_result, stamp_to_sec, StartupError, updated)
 from merlin.sim.lockstep import ACK_SUFFIX, AckedInput, DirectInput, stamp_ns, StepGate
 from merlin_formation import params as P
-from merlin_formation.control import Follower
+from merlin_formation.control import (Follower, Upstream, UPSTREAM_STOPPED, upstream_text)
 from merlin_formation.monitoring import (desired_position, Every, frame_prefix, VALUE_NAMES,
                                          values_vector)
 from merlin_formation.relative import REASON_TEXT, RelativeTracker, TARGET_LOST
@@ -82,7 +98,8 @@ from rclpy.node import Node
 
 WHY = {'no_own_state': 'no own odometry yet', 'no_leader': 'no leader data yet',
        'stale': 'leader data too old', 'no_history': 'own state at the leader stamp not stored',
-       'too_close': 'closer to the leader than rho_min', TARGET_LOST: 'target lost'}
+       'too_close': 'closer to the leader than rho_min', TARGET_LOST: 'target lost',
+       UPSTREAM_STOPPED: 'the leader lost its data'}
 
 
 def configure(values):
@@ -156,6 +173,18 @@ class FollowerNode(Node):
         self.pub_form = self.create_publisher(DiagnosticArray, 'formation', 50)
         self.setup_monitoring(values)
         self.gate = None
+        self.upstream_ignored = None        # lockstep with leader_reports: reports ignored
+        self.last_silent = False
+        if values['leader_reports']:
+            topic = self.resolve_topic_name('leader/formation')
+            if values['lockstep']:
+                self.upstream_ignored = 0
+                self.get_logger().info(f'leader reports on {topic}: ignored in lockstep')
+            else:
+                self.follower.upstream = Upstream()
+                self.get_logger().info(f'leader reports on {topic}: stopping while the leader '
+                                       'reports that it lost its data')
+            self.create_subscription(DiagnosticArray, 'leader/formation', self.on_upstream, 10)
         twist = self.relative is not None and self.relative.target_speed == 'topic'
         if values['lockstep']:
             acked = values['leader_acked']
@@ -192,9 +221,10 @@ class FollowerNode(Node):
         self.create_timer(max(self.own_timeout / 2.0, 0.05), self.watchdog)
 
     def on_set(self, changes):
-        if any(c.name in ('lockstep', 'leader_acked', 'source', 'target_speed') for c in changes):
-            return set_result('lockstep, leader_acked, source and target_speed are fixed at '
-                              'start; restart the follower to change them')
+        if any(c.name in ('lockstep', 'leader_acked', 'source', 'target_speed', 'leader_reports')
+               for c in changes):
+            return set_result('lockstep, leader_acked, source, target_speed and leader_reports '
+                              'are fixed at start; restart the follower to change them')
         if any(c.name == 'stamp_offset' for c in changes):
             return set_result('stamp_offset (fault injection) is fixed at start; restart the '
                               'follower to change it')
@@ -231,6 +261,22 @@ class FollowerNode(Node):
 
     def on_leader(self, msg):
         self.feed(msg, clock=self.clock())
+
+    def on_upstream(self, msg):
+        """``leader/formation``: the leader's own report (free run: fed to the law)."""
+        if self.upstream_ignored is not None:
+            self.upstream_ignored += 1
+            return
+        if not msg.status:
+            self.follower.upstream.counts['upstream_received'] += 1
+            self.follower.upstream.counts['upstream_nonfinite'] += 1    # holds no report
+            return
+        st = msg.status[0]
+        kv = {v.key: v.value for v in st.values}
+        source = st.hardware_id.strip('/') or st.name
+        self.follower.on_upstream(stamp_to_sec(msg.header.stamp),
+                                  source, kv.get('status', ''), kv.get('upstream_root', ''),
+                                  kv.get('upstream_root_status', ''), clock=self.clock())
 
     def sub_twist(self, topic, callback):
         from geometry_msgs.msg import TwistStamped
@@ -310,6 +356,10 @@ class FollowerNode(Node):
                     f'{"newest camera frame" if self.relative else "leader data"} '
                     f'{cmd.delay:.2f} s old > leader_timeout {cfg.leader_timeout} s: '
                     'stopping the robot until fresh data arrives')
+            elif cmd.status == UPSTREAM_STOPPED:
+                self.get_logger().warning(
+                    f'{upstream_text(self.follower.upstream.report)}: stopping the robot until '
+                    'its leader tracks again')
             elif cmd.status == TARGET_LOST:
                 self.get_logger().warning(
                     f'stopped: target lost: {REASON_TEXT.get(self.law.lost, self.law.lost)} '
@@ -317,7 +367,16 @@ class FollowerNode(Node):
                     'seen again')
             else:
                 self.get_logger().warning(f'stopped: {WHY[cmd.status]}')
+            if self.last_status == UPSTREAM_STOPPED and cmd.status == 'ok':
+                self.log_upstream_resumed()
             self.last_status = cmd.status
+        up = self.follower.upstream
+        if up is not None and up.silent != self.last_silent:
+            self.last_silent = up.silent
+            if up.silent:
+                self.get_logger().warning(
+                    f'no report of leader {up.report.source} for {cmd.t - up.report.t:.2f} s > '
+                    f'leader_timeout {cfg.leader_timeout} s: following its odometry alone')
         guarantee = self.follower.guarantee_holds
         if not guarantee and self.last_guarantee is not False:
             self.log_spike(cmd.delay, cfg.delay_max)
@@ -341,7 +400,18 @@ class FollowerNode(Node):
                 values['leader_duplicates'] = self.leader_in.duplicates
         if self.relative is not None:
             values['target_lost_reason'] = self.law.lost or 'none'
+        if up is not None:
+            r = up.report
+            values['upstream_status'] = r.status if r is not None else 'none'
+            stopped = cmd.status == UPSTREAM_STOPPED
+            values['upstream_root'] = r.root if stopped else 'none'
+            values['upstream_root_status'] = r.root_status if stopped else 'none'
+            values.update(up.counts)
+        elif self.upstream_ignored is not None:
+            values['upstream_ignored'] = self.upstream_ignored
         text = 'tracking' if cmd.status == 'ok' else 'stopped: ' + WHY[cmd.status]
+        if cmd.status == UPSTREAM_STOPPED:
+            text = 'stopped: ' + upstream_text(up.report)
         if cmd.status == TARGET_LOST:
             text += ': ' + REASON_TEXT.get(self.law.lost, self.law.lost)
         if not guarantee:
@@ -351,6 +421,15 @@ class FollowerNode(Node):
         now = time.monotonic()
         if now >= self.next_output:
             self.publish_outputs(cmd, now)
+
+    def log_upstream_resumed(self):
+        """Say why the upstream stop ended: the leader's report, or its silence."""
+        up = self.follower.upstream
+        r = up.report
+        why = ('its reports are silent: following its odometry alone' if up.silent
+               else f'it reports {r.status}')
+        self.get_logger().info(f'leader {r.source} no longer stopped for lost data ({why}): '
+                               'resuming')
 
     def log_spike(self, delay, delay_max, every=10.0):
         """Warn that a delay spike began: at most once per ``every`` s of wall time."""
@@ -441,7 +520,11 @@ class FollowerNode(Node):
                                if k != 'tf_period' or self.tf is not None)
 
     def close(self):
-        c = self.follower.counts
+        c = dict(self.follower.counts)
+        if self.follower.upstream is not None:
+            c.update(self.follower.upstream.counts)
+        elif self.upstream_ignored is not None:
+            c['upstream_ignored'] = self.upstream_ignored
         self.get_logger().info('counts: ' + ', '.join(f'{k}={v}' for k, v in c.items()))
 
 

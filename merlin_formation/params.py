@@ -65,6 +65,10 @@ FOLLOWER = LIMITS + (
     Param('stamp_offset', 0.0, 'fault injection (free run only): act as if this host clock '
           'were offset by this much (own odometry stamps and node clock shifted); 0 on robots',
           's', -5.0, 5.0),
+    Param('leader_reports', False, "subscribe leader/formation, the leader's own formation "
+          'report (when the leader is itself a follower), and stop while it says that the '
+          'leader lost its data (status upstream_stopped); free run only: in lockstep the '
+          'reports are counted and ignored'),
 ) + LOCKSTEP + (
     Param('leader_acked', False, 'lockstep: the leader data comes from a source that acks each '
           'step (a delay buffer, a camera); false = the leader odometry itself, stamped like '

@@ -195,7 +195,10 @@ def node_specs(scn, summary_file=None, sim_overrides=(), extra_subscribers=0,
     ``extra_subscribers`` such as a recorder), so that it starts the clock
     only when every node is listening.  With ``lockstep`` the followers and
     delay buffers take part in the step protocol (docs/lockstep.md) and need
-    no sim time: they compute from the stamps of their inputs.
+    no sim time: they compute from the stamps of their inputs.  A follower
+    whose leader is itself a follower (not through a camera) gets
+    ``leader_reports: true`` and ``leader/formation`` remapped to the
+    leader's ``formation`` (docs/reliability_cascade.md; ignored in lockstep).
     """
     expect = dict.fromkeys(scn.robots, 1)        # the monitor
     expect[scn.leader] += 1                      # the leader node
@@ -204,6 +207,8 @@ def node_specs(scn, summary_file=None, sim_overrides=(), extra_subscribers=0,
     for f in order(scn):
         lk = scn.link_of(f)
         expect[f] += 1                           # its follower node
+        reports = ((('leader/formation', f'/{lk.leader}/formation'),), (('leader_reports', True),)
+                   ) if lk.leader in scn.followers else ((), ())
         expect[lk.leader] += 1                   # its delay buffer, camera, or the follower
         if f in scn.cameras:
             from merlin_formation.visual import camera_specs
@@ -214,13 +219,15 @@ def node_specs(scn, summary_file=None, sim_overrides=(), extra_subscribers=0,
                                   remappings=(('input', f'/{lk.leader}/odom'),
                                               ('output', f'/{f}/leader/odom')),
                                   parameters=step, sim_time=not lockstep))
-            specs.append(NodeSpec('follower', 'follower', f'/{f}',
+            specs.append(NodeSpec('follower', 'follower', f'/{f}', remappings=reports[0],
                                   parameters=step + ((('leader_acked', True),) if lockstep
-                                                     else ()), sim_time=not lockstep))
+                                                     else ()) + reports[1],
+                                  sim_time=not lockstep))
         else:
             specs.append(NodeSpec('follower', 'follower', f'/{f}',
-                                  remappings=(('leader/odom', f'/{lk.leader}/odom'),),
-                                  parameters=step, sim_time=not lockstep))
+                                  remappings=(('leader/odom', f'/{lk.leader}/odom'),)
+                                  + reports[0], parameters=step + reports[1],
+                                  sim_time=not lockstep))
     mon = [('robots', list(scn.robots)),
            ('links', [f'{lk.leader}>{lk.follower}' for lk in scn.links]),
            ('settle_time', scn.settle_time), ('duration', scn.duration)]
@@ -253,7 +260,7 @@ def node_specs(scn, summary_file=None, sim_overrides=(), extra_subscribers=0,
     return specs
 
 
-def robot_specs(ns, leader, delay=True):
+def robot_specs(ns, leader, delay=True, leader_reports=False):
     """
     Return the nodes of one real robot (``launch/robot.launch.py``), without ``launch``.
 
@@ -263,7 +270,10 @@ def robot_specs(ns, leader, delay=True):
     (3.7.2).  The follower measures the delay of whatever it receives from
     the stamps (rule 4): ``delay`` on ``formation`` and ``formation/values``.
     Robots run on wall time (no ``use_sim_time``), never in lockstep.  The
-    frame ids get the robot's prefix (``merlin2/odom``).  Raises
+    frame ids get the robot's prefix (``merlin2/odom``).  With
+    ``leader_reports`` (the leader is itself a follower robot) the follower
+    also reads the leader's ``formation`` report and stops while the leader
+    reports that it lost its data (docs/reliability_cascade.md).  Raises
     ``ValueError`` for a bad name.
     """
     for what, name in (('ns', ns), ('leader', leader)):
@@ -275,12 +285,16 @@ def robot_specs(ns, leader, delay=True):
         raise ValueError(f"ns = '{ns}' and leader = '{leader}': a robot cannot follow itself")
     frames = (('frame_id', f'{ns}/odom'), ('child_frame_id', f'{ns}/base_link'))
     specs = [NodeSpec('bridge', 'bridge', f'/{ns}', parameters=frames, sim_time=False)]
+    remap, params = ((('leader/formation', f'/{leader}/formation'),),
+                     (('leader_reports', True),)) if leader_reports else ((), ())
     if delay:
         specs.append(NodeSpec('delay_buffer', 'delay_buffer', f'/{ns}',
                               remappings=(('input', f'/{leader}/odom'),
                                           ('output', f'/{ns}/leader/odom')), sim_time=False))
-        specs.append(NodeSpec('follower', 'follower', f'/{ns}', sim_time=False))
+        specs.append(NodeSpec('follower', 'follower', f'/{ns}', remappings=remap,
+                              parameters=params, sim_time=False))
     else:
         specs.append(NodeSpec('follower', 'follower', f'/{ns}',
-                              remappings=(('leader/odom', f'/{leader}/odom'),), sim_time=False))
+                              remappings=(('leader/odom', f'/{leader}/odom'),) + remap,
+                              parameters=params, sim_time=False))
     return specs

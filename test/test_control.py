@@ -151,3 +151,99 @@ def test_cascade_follower_reaches_its_formation_without_delay():
         me = step(me, cmd.v, cmd.beta, 0.1, L)
     rho, alpha, _ = formation_outputs(lead, me)
     assert rho == pytest.approx(2.0, abs=0.01) and alpha == pytest.approx(0.5, abs=0.01)
+
+
+# -- cascades: the leader's own formation report (docs/reliability_cascade.md) ----------------
+def _cascade_follower():
+    """Return a tracking follower (own odometry 0 .. 3.9 s) with an Upstream."""
+    from merlin_formation.control import Upstream
+    f = Follower(_cfg(), upstream=Upstream())
+    for k in range(40):
+        f.on_own(State(0.1 * k, -2.0 + 0.1 * k, -1.0, 0.0, 1.0, 0.0))
+    f.on_leader(State(3.4, 0.0, 0.0, 0.0, 1.0, 0.0))
+    return f
+
+
+@pytest.mark.parametrize('status,stops', [
+    ('stale', True), ('no_leader', True), ('no_history', True), ('target_lost', True),
+    ('upstream_stopped', True), ('ok', False), ('too_close', False), ('', False)])
+def test_a_leader_that_lost_its_data_stops_its_followers_but_not_its_own_stops(status, stops):
+    f = _cascade_follower()
+    assert f.command().status == 'ok'
+    assert f.on_upstream(3.8, 'merlin3', status)
+    cmd = f.command()
+    assert cmd.status == ('upstream_stopped' if stops else 'ok')
+    assert (cmd.v == 0.0 and cmd.omega == 0.0) == stops
+    assert f.upstream.counts['upstream_stops'] == int(stops)
+
+
+@pytest.mark.parametrize('age,stops', [(1.5, True), (1.51, False)])
+def test_a_report_older_than_leader_timeout_is_silence_and_is_ignored(age, stops):
+    f = _cascade_follower()
+    f.on_upstream(3.9 - age, 'merlin3', 'stale')
+    assert (f.command().status == 'upstream_stopped') == stops
+    assert f.upstream.silent == (not stops)
+    assert f.upstream.counts['upstream_silences'] == int(not stops)
+
+
+def test_the_stop_ends_with_the_first_report_that_says_otherwise_and_episodes_are_counted():
+    from merlin_formation.control import upstream_text
+    f = _cascade_follower()
+    f.on_upstream(3.7, 'merlin3', 'stale')
+    assert f.command().status == 'upstream_stopped'
+    assert upstream_text(f.upstream.report) == 'leader merlin3 stopped (its leader data is stale)'
+    assert f.command().status == 'upstream_stopped'         # one episode, two steps
+    f.on_upstream(3.8, 'merlin3', 'ok')
+    assert f.command().status == 'ok'
+    f.on_upstream(3.9, 'merlin3', 'no_leader')
+    assert f.command().status == 'upstream_stopped'
+    assert f.upstream.counts['upstream_stops'] == 2
+    assert f.counts['stopped_steps'] == 3
+
+
+def test_a_chain_names_the_robot_where_the_data_was_lost():
+    from merlin_formation.control import upstream_text
+    f = _cascade_follower()
+    f.on_upstream(3.8, 'merlin4', 'upstream_stopped', 'merlin3', 'stale')
+    assert f.command().status == 'upstream_stopped'
+    r = f.upstream.report
+    assert (r.root, r.root_status) == ('merlin3', 'stale')
+    assert upstream_text(r) == \
+        "leader merlin4 stopped (upstream: merlin3's leader data is stale)"
+    # a root given for a status other than upstream_stopped is the leader itself
+    f.on_upstream(3.9, 'merlin4', 'stale', 'merlin3', 'stale')
+    assert (f.upstream.report.root, f.upstream.report.root_status) == ('merlin4', 'stale')
+
+
+def test_own_stale_data_comes_before_the_upstream_stop():
+    f = _cascade_follower()
+    f.on_upstream(3.8, 'merlin3', 'stale')
+    f.leader = State(3.9 - 1.51, 0.0, 0.0, 0.0, 1.0, 0.0)
+    assert f.command().status == 'stale'
+
+
+@pytest.mark.parametrize('t,kept,counter', [
+    (math.nan, False, 'upstream_nonfinite'), (math.inf, False, 'upstream_nonfinite'),
+    (3.9 + 0.2, True, None), (3.9 + 0.21, False, 'upstream_future'),
+    (3.8, False, 'upstream_dropped_old'), (3.85, True, None)])
+def test_bad_reports_are_rejected_and_counted(t, kept, counter):
+    f = _cascade_follower()
+    assert f.on_upstream(3.8, 'merlin3', 'ok')
+    assert f.on_upstream(t, 'merlin3', 'stale') == kept
+    c = f.upstream.counts
+    assert c['upstream_received'] == 2
+    bad = ('upstream_nonfinite', 'upstream_future', 'upstream_dropped_old')
+    rejected = {k: v for k, v in c.items() if k in bad and v}
+    assert rejected == ({counter: 1} if counter else {})
+    assert f.command().status == ('upstream_stopped' if kept else 'ok')
+
+
+def test_on_upstream_without_an_upstream_is_refused_and_the_law_is_unchanged():
+    f, g = Follower(_cfg()), _cascade_follower()
+    for k in range(40):
+        f.on_own(State(0.1 * k, -2.0 + 0.1 * k, -1.0, 0.0, 1.0, 0.0))
+    f.on_leader(State(3.4, 0.0, 0.0, 0.0, 1.0, 0.0))
+    with pytest.raises(ValueError, match='no Upstream'):
+        f.on_upstream(3.8, 'merlin3', 'stale')
+    g.on_upstream(3.8, 'merlin3', 'ok')
+    assert f.command() == g.command()       # an ok report changes nothing computed

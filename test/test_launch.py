@@ -39,7 +39,8 @@ def _declared_arguments(tree):
 
 @pytest.mark.parametrize('name,arguments', [
     ('scenario.launch.py', {'scenario', 'summary_file'}),
-    ('robot.launch.py', {'ns', 'leader', 'params_file', 'bridge_params_file', 'delay'}),
+    ('robot.launch.py', {'ns', 'leader', 'params_file', 'bridge_params_file', 'delay',
+                         'leader_reports'}),
 ])
 def test_launch_file_parses_and_declares_its_arguments(name, arguments):
     tree = ast.parse((LAUNCH / name).read_text(), filename=name)
@@ -81,6 +82,32 @@ def test_robot_specs_start_bridge_follower_and_the_delay_buffer(delay):
     else:
         assert follower_remaps == {'leader/odom': '/merlin1/odom'}
     assert all(('lockstep', True) not in s.parameters for s in specs)
+
+
+@pytest.mark.parametrize('delay', [True, False])
+def test_robot_specs_with_leader_reports_read_the_leaders_formation_report(delay):
+    follower = next(s for s in S.robot_specs('merlin4', 'merlin3', delay, leader_reports=True)
+                    if s.executable == 'follower')
+    assert dict(follower.remappings)['leader/formation'] == '/merlin3/formation'
+    assert ('leader_reports', True) in follower.parameters
+    plain = next(s for s in S.robot_specs('merlin4', 'merlin3', delay)
+                 if s.executable == 'follower')
+    assert 'leader/formation' not in dict(plain.remappings) and not plain.parameters
+
+
+@pytest.mark.parametrize('lockstep', [True, False])
+def test_scenario_followers_of_followers_read_their_leaders_report(lockstep):
+    scn = S.load('v_formation')
+    fol = {s.namespace.strip('/'): s for s in S.node_specs(scn, lockstep=lockstep)
+           if s.executable == 'follower'}
+    for f, s in fol.items():
+        leader = scn.link_of(f).leader
+        reports = leader in scn.followers           # merlin3 > merlin4, merlin5
+        assert (('leader_reports', True) in s.parameters) == reports, (f, s.parameters)
+        assert dict(s.remappings).get('leader/formation') == (
+            f'/{leader}/formation' if reports else None), (f, s.remappings)
+    assert sorted(f for f, s in fol.items() if ('leader_reports', True) in s.parameters) == \
+        ['merlin4', 'merlin5']
 
 
 @pytest.mark.parametrize('ns,leader,needle', [

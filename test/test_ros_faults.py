@@ -9,6 +9,10 @@ Free-running (no lockstep: a killed node would stop the clock), ``one_follower``
   only way its data reaches the follower): the follower stops within
   ``leader_timeout`` + one period of the kill, says why (stale leader data),
   and resumes when both come back;
+* ``v_formation``: the leader's host dies: merlin2 and merlin3 stop on stale
+  data, merlin4 and merlin5 (merlin3's followers, whose leader data stays
+  fresh) stop on merlin3's report, within the same bound, naming merlin3,
+  and all resume after the restart (docs/reliability_cascade.md);
 * a frozen delay buffer (SIGSTOP, then SIGCONT) stops and resumes the
   follower the same way; a process still frozen at the end is stopped;
 * ``convoy_experiment``: the target process dies: every agent stops within
@@ -119,6 +123,71 @@ def test_the_leader_host_dying_stops_the_follower_in_time_and_it_resumes(tmp_pat
         log_tails(run.out)
     assert got['resume_after'] is not None, run.explain('the follower never resumed')
     assert log.rindex('tracking resumed') > log.index('> leader_timeout'), log_tails(run.out)
+
+
+def test_the_leader_host_dying_stops_the_whole_cascade_in_time_and_it_resumes(tmp_path):
+    """
+    ``v_formation``: merlin1's host (its leader and both of its links' buffers) dies at 10 s.
+
+    merlin2 and merlin3 stop on their stale leader data within
+    leader_timeout + ts of the kill (as in ``one_follower``).  merlin4 and
+    merlin5 still get fresh odometry of merlin3: they stop because merlin3's
+    ``formation`` report (one per step) says ``stale``, on their first own
+    step after that report arrived: one period ts after merlin3's first
+    stale step at most, plus one period for the report's transport on a
+    loaded machine; from the kill that is still within leader_timeout + ts
+    (merlin3's data is stale delay_min earlier than the kill + leader_timeout).
+    They say why, naming merlin3, stay stopped until merlin3 tracks again
+    after the restart at 18 s, and then move.
+    """
+    from merlin_formation import faults as FF
+    from merlin_formation import scenario as S
+    from merlin_formation.record import read_commands, read_status
+    scn = S.load('v_formation')
+    host = ('merlin1_leader', 'merlin2_delay_buffer', 'merlin3_delay_buffer')
+    faults = [a for p in host for a in ('--fault', f'kill:{p}@10', '--fault', f'restart:{p}@18')]
+    with Run(tmp_path, 'v_formation', '--free-run', '--rate', '1', '--duration', '30',
+             *faults) as run:
+        code = run.wait(timeout=300)
+    assert code == 0, run.explain(f'merlin scenario exited with {code}')
+    summary = _summary(run)
+    t_kill = max(_fired(summary, f'kill:{p}@10')['t'] for p in host)
+    t_back = max(_fired(summary, f'restart:{p}@18')['t'] for p in host)
+    robots = ['merlin2', 'merlin3', 'merlin4', 'merlin5']
+    got = FF.stops(run.out / 'bag', robots, t_kill, t_back)
+    status = read_status(run.out / 'bag', robots)
+    cmds = read_commands(run.out / 'bag', robots)
+    for r in robots:
+        g = got[r]
+        assert g['stop_after'] is not None, run.explain(f'{r} never stopped: {got}')
+        bound = scn.followers[r].leader_timeout + scn.ts
+        assert 0.0 < g['stop_after'] <= bound + 1e-6, run.explain(
+            f'{r} stopped {g["stop_after"]:.2f} s after the kill > leader_timeout + ts = '
+            f'{bound} s: {got}')
+        assert g['status'] == ('stale' if r in ('merlin2', 'merlin3') else 'upstream_stopped'), \
+            run.explain(f'{r}: {got}')
+        assert g['resume_after'] is not None, run.explain(f'{r} never moved again: {got}')
+    t_stale3 = t_kill + got['merlin3']['stop_after']
+    t_ok3 = next((t for t, s in status['merlin3'] if t > t_back and s == 'ok'), None)
+    assert t_ok3 is not None, run.explain('merlin3 never tracked again')
+    for r in ('merlin4', 'merlin5'):
+        t_stop = t_kill + got[r]['stop_after']
+        assert 0.0 <= t_stop - t_stale3 <= 2 * scn.ts + 1e-6, run.explain(
+            f'{r} stopped {t_stop - t_stale3:.2f} s after merlin3 reported stale > 2 ts')
+        c = cmds[r]
+        held = c[(c[:, 0] >= t_stop - 1e-6) & (c[:, 0] < t_ok3 - 1e-6)]
+        assert len(held) and (held[:, 1] == 0.0).all(), run.explain(
+            f'{r} moved while merlin3 was stopped for stale data')
+        t_move = t_back + got[r]['resume_after']
+        assert t_move >= t_ok3 - 1e-6, run.explain(f'{r} moved at {t_move} before merlin3 '
+                                                   f'tracked again at {t_ok3}')
+        log = (run.out / 'logs' / f'{r}_follower.log').read_text()
+        said = 'leader merlin3 stopped (its leader data is stale): stopping the robot'
+        assert said in log, log_tails(run.out)
+        assert 'leader merlin3 no longer stopped for lost data (it reports ok): resuming' in \
+            log[log.index(said):], log_tails(run.out)
+        counts = node_counts(run.out / 'logs')[f'{r}_follower']
+        assert counts['upstream_stops'] >= 1 and counts['upstream_received'] > 0, counts
 
 
 def test_a_frozen_link_stops_the_follower_and_a_process_frozen_at_the_end_is_stopped(tmp_path):

@@ -160,7 +160,8 @@ def test_without_buffers_followers_hear_the_leader_directly():
     specs = S.node_specs(S.load('no_delay'))
     assert 'delay_buffer' not in [s.executable for s in specs]
     f4 = next(s for s in specs if s.executable == 'follower' and s.namespace == '/merlin4')
-    assert dict(f4.remappings) == {'leader/odom': '/merlin3/odom'}
+    assert dict(f4.remappings) == {'leader/odom': '/merlin3/odom',
+                                   'leader/formation': '/merlin3/formation'}
 
 
 def _write(tmp_path, body):

@@ -122,6 +122,17 @@ def test_a_real_robots_policy_is_its_enclave_alone(delay, tmp_path, capsys):
     assert 'cannot follow itself' in capsys.readouterr().err
 
 
+def test_a_robot_following_a_follower_may_read_its_leaders_report_only_with_the_flag(capsys):
+    args = ['sros2_policy', '--robot', 'merlin4', '--leader', 'merlin3']
+    got = {}
+    for flag in ([], ['--leader-reports']):
+        assert sros2.main(args + flag) == 0
+        text = capsys.readouterr().out
+        got[bool(flag)] = grants(text)['/merlin4/follower'][1]['subscribe']
+        assert ('leader reports' in text) == bool(flag)
+    assert got[True] - got[False] == {'/merlin3/formation'}
+
+
 def test_a_file_name_with_a_double_hyphen_still_makes_valid_xml(tmp_path):
     f = tmp_path / 'my--robots.yaml'
     f.write_text((ROOT / 'config' / 'v_formation.yaml').read_text())

@@ -60,7 +60,7 @@ SIM = LIMITS + (
     Param('expect_subscribers', [0], 'per robot: odom subscribers to wait for before the '
           'clock starts (0 = at least one)'),
     Param('expect_clock_subscribers', 0, '/clock subscribers to wait for before the clock '
-          'starts (the runner\'s recorder: a short lockstep run can end before a late '
+          "starts (the runner's recorder: a short lockstep run can end before a late "
           'reader matches)', None, 0, 10000),
     Param('observers', [''], 'lockstep: nodes that report on /lockstep/observed (monitor, '
           'recorder); the sim stays at most observer_window steps ahead of each'),
