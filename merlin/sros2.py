@@ -406,9 +406,10 @@ def interfaces(scn, specs=None):
 
 def robot_specs(robot, leader, delay=True, leader_reports=False):
     """Return the node specs of one real robot (``launch/robot.launch.py``): bridge, follower."""
-    from merlin_formation.scenario import robot_specs as specs
+    from merlin.sim.scenario import controller
     try:
-        return specs(robot, leader, delay, leader_reports)
+        # the formation's plug-in: merlin/ imports no controller package (test_layout)
+        return controller('formation').robot_specs(robot, leader, delay, leader_reports)
     except ValueError as exc:
         raise PolicyError(str(exc)) from None
 

@@ -212,6 +212,10 @@ def parse_args(argv):
     ap.add_argument('--duration', type=float, help='override the duration [s of sim time]')
     ap.add_argument('--rate', type=float, default=1.0,
                     help='sim seconds per wall second (default 1: real time)')
+    ap.add_argument('--hosts', action='store_true',
+                    help="each robot in a network namespace of its own (its controller, delay "
+                         'buffer, bridge and emulator), the sim, leader and monitor in a station '
+                         'namespace; DDS across a bridge (needs root; docs/reliability.md)')
     ap.add_argument('--key-file', default='',
                     help='HMAC key file for every bridge and emulator (default: none)')
     ap.add_argument('--out', help='output directory (default: runs/hil-<scenario>-<time>)')
@@ -256,16 +260,23 @@ def run_hil(scn, robots, a, out):
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
 
-    from merlin.sim.runner import Processes, dds_environment, log
+    from merlin.sim.runner import dds_environment, hosts_network, log, Processes
 
     summary_file = out / 'summary.json'
     doc, emulators, bridge_spec, others, sim, expect = plan(
         scn, robots, a.transport, a.rate, summary_file, a.key_file)
     params_file = out / 'hil.yaml'
     params_file.write_text(yaml.dump(doc, Dumper=_Dumper, sort_keys=False))
-    dds_environment(out, len(others) + 2 * len(robots) + 2)
+    net = None
+    if a.hosts:
+        # each robot's emulator and bridge in the robot's namespace (their link is on its
+        # own 127.0.0.1), the station's nodes and this process in the station's
+        net, _ = hosts_network(scn, [sim] + list(emulators.values()) + list(others), a, out)
+        net.enter('station')
+    else:
+        dds_environment(out, len(others) + 2 * len(robots) + 2)
     rclpy.init(args=[])
-    procs = Processes(out)
+    procs = Processes(out, net, scn.controller.STATION)
     watch = _watch_node()
     ex = SingleThreadedExecutor()
     ex.add_node(watch)
@@ -332,10 +343,14 @@ def run_hil(scn, robots, a, out):
         chain = {r: {'bridge': watch.status[f'/{r}/bridge'],
                      'robot_emulator': watch.status[f'/{r}/robot_emulator'],
                      'odom_publishers': odom_publishers[r]} for r in robots}
+        if net is not None:
+            chain['hosts'] = net.describe()
     finally:
         procs.stop()
         watch.destroy_node()
         rclpy.try_shutdown()
+        if net is not None:
+            net.close()
     if not summary_file.is_file():
         raise RuntimeError('the monitor wrote no summary:\n' + procs.tail('monitor'))
     return json.loads(summary_file.read_text()), chain
@@ -366,6 +381,11 @@ def main(args=None):
             load_key(a.key_file)
             a.key_file = str(Path(a.key_file).resolve())
         robots = check_robots(scn, a.robot)
+        if a.hosts:
+            from merlin.sim.hosts import missing_privileges
+            why = missing_privileges()
+            if why:
+                raise HilError(why)
     except (S.ScenarioError, ValueError) as exc:
         sys.stderr.write(f'merlin hil: {exc}\n')
         return 2
@@ -377,6 +397,7 @@ def main(args=None):
     if code is not None:
         return code
     summary, chain = result
+    hosts = chain.pop('hosts', None)
     offline = simulate(scn).summary(scn)['followers']
     diff = compare(summary['followers'], offline)
     ok = all(d['ok'] for d in diff.values())
@@ -384,6 +405,8 @@ def main(args=None):
               'duration': scn.duration, 'settle_time': scn.settle_time,
               'followers': summary['followers'], 'offline': offline, 'difference': diff,
               'tolerance': TOLERANCE, 'within_tolerance': ok, 'chain': chain, 'out': str(out)}
+    if hosts is not None:
+        result['hosts'] = hosts
     (out / 'hil.json').write_text(json.dumps(result, indent=2))
     if a.json:
         print(json.dumps(result))

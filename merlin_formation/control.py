@@ -31,7 +31,7 @@ Modes
     leader's inputs are constant (an arc) and nonzero during its
     manoeuvres.  ``d_rho``/``d_alpha`` are not used (as in ``p``).
 
-Bad data (docs/reliability_baddata.md)
+Bad data (docs/reliability.md)
 --------------------------------------
 Every message is checked once, where it enters (:meth:`Follower.on_leader`,
 :meth:`Follower.on_own`), and a rejected one is counted by reason and never
@@ -44,7 +44,7 @@ counted per step (``over_delay_max``) and per episode (``delay_spikes``);
 while it lasts :attr:`Follower.guarantee_holds` is false: the gains were
 certified by (3.15)/(3.23) for delays up to ``delay_max`` only.
 
-Cascades (docs/reliability_cascade.md)
+Cascades (docs/reliability.md)
 --------------------------------------
 A follower whose leader is itself a follower may also be fed the leader's
 own ``formation`` report (:meth:`Follower.on_upstream`, an

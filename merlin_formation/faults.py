@@ -1,7 +1,7 @@
 """
 Recovery figures of a formation fault run (``merlin scenario --fault``); no rclpy.
 
-Definitions (docs/reliability_faults.md):
+Definitions (docs/reliability.md):
 
 re-convergence time
     from a follower's restart until its *true* formation errors (3.1),

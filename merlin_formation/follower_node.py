@@ -51,7 +51,7 @@ capture stamps, the documented target speed estimator or ``target/twist``
 with ``target_speed: topic``, stop with status
 ``target_lost`` when the newest frame holds no target).
 
-Bad data (docs/reliability_baddata.md): every leader, own, frame and twist
+Bad data (docs/reliability.md): every leader, own, frame and twist
 message is checked where it enters the library (non-finite values, stamps
 beyond the receiver's time plus ``future_tolerance``, rule 2); a rejected
 one is counted in the ``formation`` report and never reaches ``cmd_vel``.  A
@@ -61,7 +61,7 @@ exceeds ``delay_max`` the report says ``stability_guarantee: does not hold``
 at level WARN.  ``stamp_offset`` (free run only) injects clock skew: the
 node acts as if its clock were offset by that much.
 
-Cascades (docs/reliability_cascade.md): with ``leader_reports: true`` (set
+Cascades (docs/reliability.md): with ``leader_reports: true`` (set
 by ``merlin scenario`` for every follower whose leader is itself a
 follower, remapped to ``/<leader>/formation``) the follower also subscribes
 ``leader/formation`` (``DiagnosticArray``, the leader's own report, one per

@@ -198,7 +198,7 @@ def node_specs(scn, summary_file=None, sim_overrides=(), extra_subscribers=0,
     no sim time: they compute from the stamps of their inputs.  A follower
     whose leader is itself a follower (not through a camera) gets
     ``leader_reports: true`` and ``leader/formation`` remapped to the
-    leader's ``formation`` (docs/reliability_cascade.md; ignored in lockstep).
+    leader's ``formation`` (docs/reliability.md; ignored in lockstep).
     """
     expect = dict.fromkeys(scn.robots, 1)        # the monitor
     expect[scn.leader] += 1                      # the leader node
@@ -273,7 +273,7 @@ def robot_specs(ns, leader, delay=True, leader_reports=False):
     frame ids get the robot's prefix (``merlin2/odom``).  With
     ``leader_reports`` (the leader is itself a follower robot) the follower
     also reads the leader's ``formation`` report and stops while the leader
-    reports that it lost its data (docs/reliability_cascade.md).  Raises
+    reports that it lost its data (docs/reliability.md).  Raises
     ``ValueError`` for a bad name.
     """
     for what, name in (('ns', ns), ('leader', leader)):

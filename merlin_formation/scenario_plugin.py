@@ -13,6 +13,8 @@ from merlin_formation.summary import format_table
 
 from_doc = S.from_doc
 node_specs = S.node_specs
+#: The nodes of one real robot (``launch/robot.launch.py``): bridge, delay buffer, follower.
+robot_specs = S.robot_specs
 #: The executables of the ground station (``--compose`` keeps them in one process).
 STATION = ('sim', 'leader', 'monitor')
 

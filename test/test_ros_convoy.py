@@ -135,6 +135,32 @@ def test_an_agent_killed_mid_run_its_neighbours_keep_clear_and_the_ring_re_sprea
     assert_clear_and_spread(run, robots, live=[0, 2])
 
 
+def test_an_agent_killed_and_restarted_rejoins_and_the_ring_stays_clear(tmp_path):
+    """
+    ``--fault``: merlin2's agent SIGKILLed at t = 3 s and restarted at 5 s (free-running 0.5x).
+
+    Its neighbours take its car as stopped while it is gone and say so, and
+    say when it is back; the restarted agent convoys again; nobody comes
+    closer than 0.5 m, and from t = 9 s the ring is spread within 10 deg with
+    every car, the restarted one included, within 0.2 m of the circle.
+    """
+    robots = ['merlin1', 'merlin2', 'merlin3']
+    with Run(tmp_path, 'convoy_experiment', '--free-run', '--rate', '0.5', '--duration', '10',
+             '--fault', 'kill:merlin2/convoy_agent@3',
+             '--fault', 'restart:merlin2/convoy_agent@5') as run:
+        code = run.wait(timeout=300)
+    assert code == 0, run.explain(f'merlin scenario exited with {code}')
+    summary = json.loads(run.stdout.strip().splitlines()[-1])
+    assert [f['kind'] for f in summary['faults']] == ['kill', 'restart'], summary['faults']
+    assert summary['faults'][0]['exit_code'] == -9
+    for r in ('merlin1', 'merlin3'):
+        log = (run.out / 'logs' / f'{r}_convoy_agent.log').read_text()
+        assert 'merlin2 silent: taken as a stopped car' in log, log_tails(run.out)
+        assert 'both neighbours fresh again' in log, log_tails(run.out)
+    assert (run.out / 'logs' / 'merlin2_convoy_agent.1.log').is_file()   # the killed one's
+    assert_clear_and_spread(run, robots, live=[0, 1, 2])
+
+
 def test_a_neighbours_gamma_going_stale_is_handled_and_recovered(tmp_path):
     """
     merlin2's agent frozen (SIGSTOP) for 2 s of wall time (1 s of sim time > stale_after).

@@ -5,4 +5,4 @@ cd "$(dirname "$0")/.."
 bash tools/setup.sh >/dev/null
 export HOME=${HOME:-/tmp}
 export PATH="$PWD/.venv/bin:$PATH"   # colcon and the merlin executables
-exec .venv/bin/python -m pytest -n 2 -p no:cacheprovider "$@"
+exec .venv/bin/python -m pytest -n 2 -p no:cacheprovider --durations=30 "$@"

@@ -282,8 +282,8 @@ def hosts_network(scn, specs, args, out):
     """
     from merlin.sim.hosts import Network
     robots = robot_hosts(scn, specs)
-    servers = ['discovery'] + (['discovery_backup'] if args.discovery_backup else []) \
-        if args.discovery_server else []
+    server, backup = (getattr(args, k, False) for k in ('discovery_server', 'discovery_backup'))
+    servers = ['discovery'] + (['discovery_backup'] if backup else []) if server else []
     net = Network(['station'] + robots + servers).create()
     path = (out / 'fastdds_profile.xml').resolve()
     path.write_text(hosts_profile())
