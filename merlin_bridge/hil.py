@@ -213,7 +213,7 @@ def parse_args(argv):
     ap.add_argument('--rate', type=float, default=1.0,
                     help='sim seconds per wall second (default 1: real time)')
     ap.add_argument('--hosts', action='store_true',
-                    help="each robot in a network namespace of its own (its controller, delay "
+                    help='each robot in a network namespace of its own (its controller, delay '
                          'buffer, bridge and emulator), the sim, leader and monitor in a station '
                          'namespace; DDS across a bridge (needs root; docs/reliability.md)')
     ap.add_argument('--key-file', default='',

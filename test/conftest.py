@@ -12,6 +12,7 @@ def pytest_collection_modifyitems(session, config, items):
     """Run the soak run first: started last, its 5 minutes would be the run's tail."""
     items.sort(key=lambda item: item.get_closest_marker('soak') is None)
 
+
 _worker = os.environ.get('PYTEST_XDIST_WORKER', 'gw0')
 _index = int(_worker[2:]) if _worker[2:].isdigit() else 0
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
