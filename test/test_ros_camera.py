@@ -65,7 +65,8 @@ def test_live_changes_of_a_relative_follower_are_checked_the_same_way(node_proce
         return fut.result().results[0]
 
     r = set_param('source', 'leader')
-    assert not r.successful and 'source and target_speed are fixed at start' in r.reason, r.reason
+    assert not r.successful and 'source, target_speed and leader_reports are fixed at start' \
+        in r.reason, r.reason
     r = set_param('mode', 'uncompensated')
     assert not r.successful and "with source = 'relative'" in r.reason, r.reason
     r = set_param('delay_max', 0.0)

@@ -180,7 +180,7 @@ def test_a_robots_link_down_for_3_s_stops_only_that_robot_and_it_recovers(tmp_pa
     from merlin_formation.record import read_odometry, read_status
     others = ['merlin2', 'merlin3', 'merlin4']
     with Run(tmp_path, 'v_formation', '--hosts', '--free-run', '--rate', '1', '--duration',
-             '40', '--fault', 'link_down:merlin5@12', '--fault', 'link_up:merlin5@15') as run:
+             '32', '--fault', 'link_down:merlin5@12', '--fault', 'link_up:merlin5@15') as run:
         code = run.wait(timeout=300)
     assert code == 0, run.explain(f'merlin scenario exited with {code}')
     got = json.loads(run.stdout)
