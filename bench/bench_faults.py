@@ -1,5 +1,5 @@
 """
-Process faults and packet loss (issue 13): every number of docs/reliability_faults.md.
+Process faults and packet loss (issue 13): every number of docs/reliability.md.
 
 Each run is a ``merlin scenario`` command (printed with its result), every
 node in its own process; figures from the MCAP recording

@@ -15,7 +15,7 @@ list comes from ``merlin_formation.scenario.robot_specs`` (tested without
 ``launch``, which PyPI does not have).  Robots run on wall time, never in
 lockstep.  With ``leader_reports:=true`` (the leader is itself a follower
 robot) the follower also reads ``/<leader>/formation`` and stops while the
-leader reports that it lost its data (docs/reliability_cascade.md).
+leader reports that it lost its data (docs/reliability.md).
 """
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, OpaqueFunction

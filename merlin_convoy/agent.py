@@ -17,7 +17,7 @@ code:
   step 0 the neighbours' initial poses with ``gamma0``;
 * stale or missing neighbours (older than ``stale_after``): their terms are
   dropped, so the agent holds its circle, and it says so (``status``);
-* bad data (docs/reliability_baddata.md): :meth:`ConvoyAgent.screen` checks a
+* bad data (docs/reliability.md): :meth:`ConvoyAgent.screen` checks a
   message where it enters (non-finite values, a stamp beyond the receiver's
   time plus ``future_tolerance``, rule 2) and counts the reason; inside
   :meth:`ConvoyAgent.step` a non-finite own pose or target stops the robot,

@@ -31,7 +31,7 @@ the target data of ``t_k`` and the neighbours' messages of the step that
 :func:`merlin_convoy.agent.message_step` names (an earlier step, so a ring
 never deadlocks).
 
-Bad data (docs/reliability_baddata.md): in free run every incoming message
+Bad data (docs/reliability.md): in free run every incoming message
 is screened where it enters (:meth:`merlin_convoy.agent.ConvoyAgent.screen`:
 non-finite values, stamps beyond the receiver's time plus
 ``future_tolerance``, rule 2 on the own odometry, the target data and the

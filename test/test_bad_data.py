@@ -3,7 +3,7 @@ Bad data on the wire, without ROS: every rejection reason, its boundary, and its
 
 The follower (:mod:`merlin_formation.control`), the camera path
 (:mod:`merlin_formation.relative`) and the convoy agent
-(:mod:`merlin_convoy.agent`).  docs/reliability_baddata.md.
+(:mod:`merlin_convoy.agent`).  docs/reliability.md.
 """
 import math
 import random
@@ -247,7 +247,7 @@ def test_stale_data_stops_and_clears_the_spike_flag_and_predictor_keeps_its_guar
     assert p.command().status == 'ok' and p.guarantee_holds and p.counts['over_delay_max'] == 1
 
 
-# -- follower: clock skew (the behaviour docs/reliability_baddata.md states) ---------------
+# -- follower: clock skew (the behaviour docs/reliability.md states) ---------------
 @pytest.mark.parametrize('offset', [0.3, -0.3])
 def test_clock_skew_shifts_the_measured_delay_or_rejects_the_leader(offset):
     """Own stamps and clock 0.3 s off, a direct link (true delay 0), ts = 0.1 s."""
@@ -392,7 +392,7 @@ def test_agent_tolerance_is_validated_and_in_the_table():
         CP.agent_config({'stamp_offset': -6.0})
 
 
-# -- clock skew in closed loop: the bias is bounded (docs/reliability_baddata.md) ------------
+# -- clock skew in closed loop: the bias is bounded (docs/reliability.md) ------------
 def skew_run(skew, true_delay, beta_L=0.0, duration=60.0, ts=0.1):
     """
     One follower behind a leader at 0.5 m/s, its clock ``skew`` [s] off; returns the end state.

@@ -153,7 +153,7 @@ def test_cascade_follower_reaches_its_formation_without_delay():
     assert rho == pytest.approx(2.0, abs=0.01) and alpha == pytest.approx(0.5, abs=0.01)
 
 
-# -- cascades: the leader's own formation report (docs/reliability_cascade.md) ----------------
+# -- cascades: the leader's own formation report (docs/reliability.md) ----------------
 def _cascade_follower():
     """Return a tracking follower (own odometry 0 .. 3.9 s) with an Upstream."""
     from merlin_formation.control import Upstream

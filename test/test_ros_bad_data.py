@@ -1,5 +1,5 @@
 """
-Bad data, delay spikes and clock skew over real DDS (docs/reliability_baddata.md).
+Bad data, delay spikes and clock skew over real DDS (docs/reliability.md).
 
 A ``follower`` process in free run (no lockstep) is fed by this test's node,
 which publishes its own and its leader's odometry stamped with wall time

@@ -12,7 +12,7 @@ Free-running (no lockstep: a killed node would stop the clock), ``one_follower``
 * ``v_formation``: the leader's host dies: merlin2 and merlin3 stop on stale
   data, merlin4 and merlin5 (merlin3's followers, whose leader data stays
   fresh) stop on merlin3's report, within the same bound, naming merlin3,
-  and all resume after the restart (docs/reliability_cascade.md);
+  and all resume after the restart (docs/reliability.md);
 * a frozen delay buffer (SIGSTOP, then SIGCONT) stops and resumes the
   follower the same way; a process still frozen at the end is stopped;
 * ``convoy_experiment``: the target process dies: every agent stops within

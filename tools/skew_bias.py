@@ -1,5 +1,5 @@
 """
-Steady state of one follower under clock skew (docs/reliability_baddata.md), no ROS.
+Steady state of one follower under clock skew (docs/reliability.md), no ROS.
 
 The follower's own stamps and clock are ``t + skew``, the leader's ``t``; the
 leader's messages arrive ``true delay`` late; a leader at 0.5 m/s on a line
