@@ -64,7 +64,7 @@ from typing import NamedTuple
 
 from merlin_formation.history import StateHistory
 from merlin_formation.model import (finite_errors, formation_outputs, formation_rates, Limits,
-                                    saturate, wrap, yaw_rate)
+                                    nonfinite_fields, saturate, wrap, yaw_rate)
 
 MODES = ('uncompensated', 'p', 'pd', 'predictor')
 #: ``Command.status`` of a follower stopped because its leader reported :data:`LOST_DATA`.
@@ -79,19 +79,6 @@ LOST_TEXT = {'stale': 'leader data is stale', 'no_leader': 'leader data has not 
              'target_lost': 'target is lost'}
 #: The fields of a :class:`~merlin_formation.model.State` that must be finite.
 STATE_FIELDS = ('t', 'x', 'y', 'theta', 'v', 'omega')
-
-
-def nonfinite_fields(state, names=STATE_FIELDS):
-    """Names of the fields of ``state`` that are not finite reals (empty = all finite)."""
-    bad = []
-    for name in names:
-        try:
-            ok = math.isfinite(getattr(state, name))
-        except TypeError:
-            ok = False
-        if not ok:
-            bad.append(name)
-    return bad
 
 
 def receiver_time(newest_own, now=None, clock=None):
@@ -303,11 +290,7 @@ class Upstream:
         """
         c = self.counts
         c['upstream_received'] += 1
-        try:
-            finite = math.isfinite(report.t)
-        except TypeError:
-            finite = False
-        if not finite:
+        if nonfinite_fields(report, ('t',)):
             c['upstream_nonfinite'] += 1
             return False
         if future_stamp(report.t, reference, tolerance):
@@ -318,6 +301,11 @@ class Upstream:
             return False
         self.report = report
         return True
+
+    def reject(self):
+        """Count a received report that holds nothing to use (as ``upstream_nonfinite``)."""
+        self.counts['upstream_received'] += 1
+        self.counts['upstream_nonfinite'] += 1
 
     def check(self, now, timeout):
         """
@@ -473,7 +461,7 @@ class Follower:
         ``<who>_duplicate``).  ``now``: the step time when known exactly
         (simulators, lockstep); ``clock``: the node clock (free run).
         """
-        if nonfinite_fields(state):
+        if nonfinite_fields(state, STATE_FIELDS):
             reason = 'nonfinite'
         else:
             own = self.history.newest

@@ -268,8 +268,7 @@ class FollowerNode(Node):
             self.upstream_ignored += 1
             return
         if not msg.status:
-            self.follower.upstream.counts['upstream_received'] += 1
-            self.follower.upstream.counts['upstream_nonfinite'] += 1    # holds no report
+            self.follower.upstream.reject()     # a message without a status holds no report
             return
         st = msg.status[0]
         kv = {v.key: v.value for v in st.values}

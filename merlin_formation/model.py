@@ -8,8 +8,8 @@ their old names for the formation library.
 import math
 
 from merlin.sim.model import (  # noqa: F401 - re-exported for the formation library
-    check_finite, finite_errors, Limits, saturate, State, steering_from_yaw_rate, step, wrap,
-    yaw_rate)
+    check_finite, finite_errors, Limits, nonfinite_fields, saturate, State,
+    steering_from_yaw_rate, step, wrap, yaw_rate)
 
 
 def formation_outputs(leader, follower):

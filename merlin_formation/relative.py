@@ -53,9 +53,8 @@ from collections import deque
 from dataclasses import dataclass
 import math
 
-from merlin_formation.control import (Command, estimate_twist, future_stamp, nonfinite_fields,
-                                      receiver_time)
-from merlin_formation.model import check_finite, State, wrap
+from merlin_formation.control import Command, estimate_twist, future_stamp, receiver_time
+from merlin_formation.model import check_finite, nonfinite_fields, State, wrap
 
 #: ``Command.status`` when the newest frame holds no target.
 TARGET_LOST = 'target_lost'

@@ -247,3 +247,21 @@ def test_on_upstream_without_an_upstream_is_refused_and_the_law_is_unchanged():
         f.on_upstream(3.8, 'merlin3', 'stale')
     g.on_upstream(3.8, 'merlin3', 'ok')
     assert f.command() == g.command()       # an ok report changes nothing computed
+
+
+def test_a_report_without_content_is_counted_as_received_and_unusable():
+    from merlin_formation.control import Upstream
+    up = Upstream()
+    up.reject()
+    assert up.counts['upstream_received'] == up.counts['upstream_nonfinite'] == 1
+    assert up.report is None
+
+
+@pytest.mark.parametrize('t, bad', [(0.5, []), (math.nan, ['t']), ('x', ['t']), (None, ['t'])])
+def test_nonfinite_fields_names_exactly_the_fields_that_are_not_finite_reals(t, bad):
+    from merlin.sim.model import finite_errors, nonfinite_fields
+    s = State(t, 0.0, math.inf, 0.0)
+    assert nonfinite_fields(s, ('t', 'x')) == bad
+    assert nonfinite_fields(s, ('t', 'x', 'y')) == bad + ['y']
+    errors = finite_errors(s, ('t', 'y'))
+    assert len(errors) == len(bad) + 1 and errors[-1] == 'y must be finite, got inf'

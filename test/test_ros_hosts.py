@@ -78,23 +78,36 @@ def test_names_are_unique_per_runner():
     assert all(len(n) <= 15 for n in names_a | names_b)   # short enough for any tool
 
 
-def test_without_privileges_hosts_exits_2_and_says_why(tmp_path):
-    """As user nobody (no capabilities) the run refuses before creating anything."""
+@pytest.mark.parametrize('drop, missing', [
+    ('-sys_admin,-net_admin', ['CAP_SYS_ADMIN', 'CAP_NET_ADMIN']),
+    ('-net_admin', ['CAP_NET_ADMIN']),
+], ids=['no-caps', 'no-net-admin'])
+def test_without_privileges_hosts_exits_2_and_says_why(tmp_path, drop, missing):
+    """
+    Without the capabilities the run refuses in one line, before creating anything.
+
+    As root, the capabilities are dropped from the bounding set (``setpriv``); the uid
+    stays 0, so the run still reads the clone, whatever its directory's mode (a
+    ``mktemp -d`` clone is 0700, which user nobody cannot read).
+    """
+    cmd = [sys.executable, '-m', 'merlin', 'scenario', 'v_formation', '--hosts',
+           '--out', str(tmp_path / 'x')]
     if os.geteuid() != 0:
-        r = subprocess.run([sys.executable, '-m', 'merlin', 'scenario', 'v_formation',
-                            '--hosts'], capture_output=True, text=True, timeout=60)
+        missing = ['CAP_SYS_ADMIN', 'CAP_NET_ADMIN']     # an ordinary user has neither
     else:
         setpriv = '/usr/bin/setpriv'
         if not os.access(setpriv, os.X_OK):
-            pytest.skip('setpriv (util-linux) is needed to drop root for this test')
-        r = subprocess.run([setpriv, '--reuid=65534', '--regid=65534', '--clear-groups',
-                            '--inh-caps=-all', sys.executable, '-m', 'merlin', 'scenario',
-                            'v_formation', '--hosts', '--out', str(tmp_path / 'x')],
-                           capture_output=True, text=True, timeout=60,
-                           env=dict(os.environ, HOME=str(tmp_path)))
+            pytest.skip('setpriv (util-linux) is needed to drop capabilities for this test')
+        cmd = [setpriv, '--inh-caps=-all', f'--bounding-set={drop}', *cmd]
+    before = set(H.namespaces()) if H.ip_command() else None
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
     assert r.returncode == 2, r.stderr
-    assert 'needs root' in r.stderr and 'CAP_SYS_ADMIN' in r.stderr, r.stderr
+    assert 'needs root' in r.stderr, r.stderr
+    assert f"({' and '.join(missing)} missing)" in r.stderr, r.stderr
     assert r.stderr.count('\n') == 1, r.stderr           # one clear line, no traceback
+    assert not (tmp_path / 'x').exists()                 # nothing was created
+    if before is not None:
+        assert set(H.namespaces()) == before              # no namespace was made
 
 
 @needs_root

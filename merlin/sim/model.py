@@ -43,15 +43,25 @@ def check_finite(name, value):
     return float(value)
 
 
-def finite_errors(obj, names):
-    """Error strings for the attributes ``names`` of ``obj`` that are not finite reals."""
-    errors = []
+def _finite_failures(obj, names):
+    """``{name: message}`` for the attributes ``names`` of ``obj`` that are not finite reals."""
+    failures = {}
     for name in names:
         try:
             check_finite(name, getattr(obj, name))
         except ValueError as exc:
-            errors.append(str(exc))
-    return errors
+            failures[name] = str(exc)
+    return failures
+
+
+def finite_errors(obj, names):
+    """Error strings for the attributes ``names`` of ``obj`` that are not finite reals."""
+    return list(_finite_failures(obj, names).values())
+
+
+def nonfinite_fields(obj, names):
+    """Names among ``names`` of the attributes of ``obj`` that are not finite reals (or none)."""
+    return list(_finite_failures(obj, names))
 
 
 @dataclass(frozen=True)
