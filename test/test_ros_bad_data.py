@@ -38,6 +38,25 @@ def _own(t):
     return _odom(t, 0.5 * (t % 1000.0) - 2.0, -0.3, 0.0, 0.5)
 
 
+class Stamps:
+    """
+    Wall-clock stamps [s] for one test's streams, never more than ``max_gap`` after the last.
+
+    The receivers judge a stamp against the newest own odometry stamp (rule 2), so a
+    stall of this test process on a loaded machine would otherwise open a gap between
+    two periods' stamps that they rightly read as data from the future.  After a stall
+    the stamps lag the wall clock and catch up by ``max_gap - PERIOD`` each period.
+    """
+
+    def __init__(self, max_gap=1.5 * PERIOD):
+        self.max_gap, self.t = max_gap, None
+
+    def __call__(self):
+        now = time.time()
+        self.t = now if self.t is None else max(self.t + 1e-3, min(now, self.t + self.max_gap))
+        return self.t
+
+
 def pump(node, seconds):
     """Spin ``node`` for ``seconds``, running every callback that comes (not just one)."""
     end = time.monotonic() + seconds
@@ -66,13 +85,14 @@ def _stamp(msg):
 class Rig:
     """The test's side of one follower: publishers, and every command and report received."""
 
-    def __init__(self, node, ns):
+    def __init__(self, node, ns, stamps=None):
         from diagnostic_msgs.msg import DiagnosticArray
         from geometry_msgs.msg import TwistStamped
         from nav_msgs.msg import Odometry
 
         from merlin.ros_util import diag_values
         self.node, self.ns = node, ns
+        self.stamps = Stamps() if stamps is None else stamps     # shared by rigs fed together
         self.cmds, self.reports, self.diagnostics = [], [], []
         node.create_subscription(TwistStamped, f'{ns}/cmd_vel', self.cmds.append, 500)
         node.create_subscription(
@@ -121,7 +141,7 @@ class Rig:
             counted = (last.get('own_received'), last.get('leader_received'))
             if counted == (self.n_own, self.n_lead):
                 return last
-            self.pub_own(_own(time.time()))
+            self.pub_own(_own(self.stamps()))
             spin_until(self.node, lambda: self.last().get('own_received') == self.n_own, 5.0)
         raise AssertionError(f'no report counted {self.n_own} own and {self.n_lead} leader '
                              f'messages: {self.last()}')
@@ -137,7 +157,7 @@ def drive(rig, seconds, lag=0.0, extra=None):
     """Publish valid leader (stamped ``now - lag``) and own odometry every PERIOD."""
     end = time.monotonic() + seconds
     while time.monotonic() < end:
-        t = time.time()
+        t = rig.stamps()
         rig.pub_lead(_lead(t - lag))
         if extra is not None:
             extra(t)
@@ -161,7 +181,7 @@ def test_bad_data_is_rejected_counted_and_never_reaches_cmd_vel(node_process, ro
     kinds = ['lead_nan', 'lead_inf', 'lead_twist_nan', 'lead_future', 'lead_old', 'lead_dup',
              'own_nan', 'own_future', 'own_old', 'own_dup']
     for i in range(3 * len(kinds)):
-        t = time.time()
+        t = rig.stamps()
         kind = kinds[i % len(kinds)]
         good_lead, good_own = _lead(t), _own(t)
         rig.pub_lead(good_lead)
@@ -266,14 +286,16 @@ def test_clock_skew_of_plus_and_minus_0_3_s(node_process, ros_node):
     plus = node_process('follower', *follower_args('/skewp', '-p', 'stamp_offset:=0.3',
                                                    '-p', 'delay_max:=0.25'))
     minus = node_process('follower', *follower_args('/skewn', '-p', 'stamp_offset:=-0.3'))
-    p, m = Rig(ros_node, '/skewp'), Rig(ros_node, '/skewn')
+    stamps = Stamps()
+    p, m = Rig(ros_node, '/skewp', stamps), Rig(ros_node, '/skewn', stamps)
     spin_until(ros_node, lambda: p.matched() and m.matched())
+    t = stamps()
     for rig in (p, m):
-        rig.pub_own(_own(time.time()))
+        rig.pub_own(_own(t))
     spin_until(ros_node, lambda: p.last().get('own_received') == m.last().get('own_received') == 1)
     end = time.monotonic() + 2.0
     while time.monotonic() < end:
-        t = time.time()
+        t = stamps()
         for rig in (p, m):
             rig.pub_lead(_lead(t))
             rig.pub_own(_own(t))
@@ -354,6 +376,7 @@ def test_convoy_agent_rejects_and_counts_bad_data(node_process, ros_node):
 
     injected = {}
     bad_own = set()
+    stamps = Stamps()
 
     def inject(name, reason, msg):
         pub(name, msg)
@@ -361,13 +384,13 @@ def test_convoy_agent_rejects_and_counts_bad_data(node_process, ros_node):
         injected[key] = injected.get(key, 0) + 1
 
     for _ in range(10):
-        valid(time.time())
+        valid(stamps())
         pump(n, PERIOD)
     kinds = ['own_nan', 'own_future', 'own_dup', 'target_nan', 'target_future', 'target_old',
              'radius_inf', 'ahead_odom_nan', 'behind_odom_future', 'ahead_odom_dup',
              'ahead_gamma_nan', 'behind_gamma_future', 'behind_gamma_old', 'ahead_gamma_dup']
     for i in range(2 * len(kinds)):
-        t = time.time()
+        t = stamps()
         kind = kinds[i % len(kinds)]
         valid(t, skip_own=True)
         if kind == 'own_nan':
@@ -408,8 +431,10 @@ def test_convoy_agent_rejects_and_counts_bad_data(node_process, ros_node):
         pump(n, PERIOD)
     end = time.monotonic() + 10.0
     while not (reports and all(int(reports[-1].get(k, -1)) == v for k, v in injected.items())):
-        assert time.monotonic() < end, (injected, reports[-1] if reports else None)
-        valid(time.time())
+        assert time.monotonic() < end, {   # injected vs counted, for the counters that differ
+            k: (v, reports[-1].get(k) if reports else None) for k, v in injected.items()
+            if not reports or int(reports[-1].get(k, -1)) != v}
+        valid(stamps())
         pump(n, PERIOD)
     last = reports[-1]
     assert len(injected) == len(kinds)

@@ -30,6 +30,7 @@ runs ``bench/bench_soak.py``: RSS flat, counts exact, nothing left running.
 import json
 import os
 from pathlib import Path
+import signal
 import subprocess
 import sys
 
@@ -317,9 +318,18 @@ def node_counts(logs):
 def test_soak_rss_stays_flat_counts_are_exact_and_nothing_is_left(tmp_path):
     """Run ``bench/bench_soak.py`` for ``MERLIN_SOAK_SECONDS`` (default 300) s; its checks pass."""
     seconds = float(os.environ.get('MERLIN_SOAK_SECONDS', '300'))
-    out = subprocess.run([sys.executable, str(ROOT / 'bench' / 'bench_soak.py'), '--seconds',
-                          str(seconds), '--json', '--out', str(tmp_path / 'soak')],
-                         capture_output=True, text=True, timeout=seconds * 3 + 300)
+    # in a session of its own: a timeout kills the bench and the run it started
+    proc = subprocess.Popen([sys.executable, str(ROOT / 'bench' / 'bench_soak.py'), '--seconds',
+                             str(seconds), '--json', '--out', str(tmp_path / 'soak')],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    try:
+        stdout, stderr = proc.communicate(timeout=seconds * 3 + 300)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        stdout, stderr = proc.communicate()
+        pytest.fail(f'bench_soak.py did not end in {seconds * 3 + 300:g} s:\n{stderr[-3000:]}')
+    out = subprocess.CompletedProcess(proc.args, proc.returncode, stdout, stderr)
     assert out.stdout.strip(), out.stderr[-3000:]
     result = json.loads(out.stdout.strip().splitlines()[-1])
     assert result['run_exit_code'] == 0, out.stderr[-3000:]

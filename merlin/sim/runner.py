@@ -20,6 +20,7 @@ plots, and with ``--json`` prints the summary as one JSON object (lengths
 in m, angles in rad).
 """
 import argparse
+import faulthandler
 import json
 import os
 from pathlib import Path
@@ -464,8 +465,8 @@ def run_ros(scn, args, out):
         procs.stop(grace=10.0 if done else 1.0)
         if rec is not None:
             rec.close()
-            rec.destroy_node()
-        rclpy.try_shutdown()
+        if rec is not None:     # destroyed once the results are out (main): it may hang
+            DDS_TEARDOWN.append(rec.destroy_node)
         if net is not None:
             net.close()
     if not summary_file.is_file():
@@ -561,6 +562,37 @@ def open_out(out_arg, name):
     return out
 
 
+#: [s] the runner's own DDS teardown may take (:func:`teardown_dds`)
+TEARDOWN_TIMEOUT = 10.0
+#: what :func:`teardown_dds` destroys: the runner's node, once its results are out
+DDS_TEARDOWN = []
+
+
+def teardown_dds():
+    """
+    Destroy the runner's node and shut rclpy down, bounded by ``TEARDOWN_TIMEOUT``.
+
+    Fast DDS 2.14 can deadlock while it deletes a DataWriter: the deleting
+    thread holds the GIL and waits for the event thread, which waits for a
+    lock the deleting thread holds (seen once, on an overloaded machine, with
+    gdb).  No Python thread can time that out, so :mod:`faulthandler`'s
+    watchdog does: after ``TEARDOWN_TIMEOUT`` it prints ``Timeout`` and the
+    stacks (through this function) on stderr and ends the process with exit
+    code 1.  :func:`main` calls this after the summary is printed and written,
+    so a hang loses no result.
+    """
+    sys.stdout.flush()
+    sys.stderr.flush()
+    faulthandler.dump_traceback_later(TEARDOWN_TIMEOUT, exit=True)
+    try:
+        while DDS_TEARDOWN:
+            DDS_TEARDOWN.pop()()
+        if 'rclpy' in sys.modules:
+            sys.modules['rclpy'].try_shutdown()
+    finally:
+        faulthandler.cancel_dump_traceback_later()
+
+
 def guarded(prog, fn, *args):
     """``(fn(*args), None)``, or ``(None, exit code)`` after one clear line on stderr."""
     try:
@@ -579,6 +611,13 @@ def guarded(prog, fn, *args):
 
 
 def main(args=None):
+    try:
+        return _main(args)
+    finally:
+        teardown_dds()
+
+
+def _main(args=None):
     argv = list(sys.argv if args is None else args)[1:]
     # ros2 run may append --ros-args; the runner takes none itself
     if '--ros-args' in argv:
