@@ -170,7 +170,10 @@ class FollowerNode(Node):
         self.repeated_answers = 0
         self.diag = DiagReport(self.get_fully_qualified_name(), self.get_namespace())
         self.pub_cmd = self.create_publisher(TwistStamped, 'cmd_vel', 50)
-        self.pub_form = self.create_publisher(DiagnosticArray, 'formation', 50)
+        # lockstep: transient local, so that the monitor gets every step's report even when
+        # its reader matches after the first steps (it is an observer: docs/lockstep.md)
+        self.pub_form = self.create_publisher(DiagnosticArray, 'formation',
+                                              lockstep_qos() if values['lockstep'] else 50)
         self.setup_monitoring(values)
         self.gate = None
         self.upstream_ignored = None        # lockstep with leader_reports: reports ignored

@@ -15,8 +15,9 @@ import math
 import sys
 
 from diagnostic_msgs.msg import DiagnosticArray
-from merlin.ros_util import (declare_table, diag_values, node_options, odom_to_state,
-                             refuse_live_changes, run, SimTimeCheck, stamp_to_sec, StartupError)
+from merlin.ros_util import (declare_table, diag_values, lockstep_qos, node_options,
+                             odom_to_state, refuse_live_changes, run, SimTimeCheck, stamp_to_sec,
+                             StartupError)
 from merlin.sim.lockstep import OBSERVED_TOPIC, ObserverProgress, stamp_ns
 from merlin.sim.scenario import write_summary
 from merlin_formation import params as P
@@ -70,9 +71,12 @@ class MonitorNode(Node):
         self.raw_view = {}                                          # parsed when needed
         for r in values['robots']:
             self.create_subscription(Odometry, f'/{r}/odom', lambda m, r=r: self.on_odom(r, m), 50)
+        # lockstep: the followers' reports are transient local, so that this node, whose
+        # readers may match after the first steps, gets every step (as the convoy monitor)
+        qos = lockstep_qos() if values['lockstep'] else 50
         for _, f in self.links:
             self.create_subscription(DiagnosticArray, f'/{f}/formation',
-                                     lambda m, f=f: self.on_formation(f, m), 50)
+                                     lambda m, f=f: self.on_formation(f, m), qos)
         # lockstep: say how far every stream has been processed, so that the sim never
         # runs so far ahead that a queue overflows (docs/lockstep.md)
         self.progress = None

@@ -445,3 +445,33 @@ def test_convoy_agent_rejects_and_counts_bad_data(node_process, ros_node):
     assert all(math.isfinite(r['v']) and math.isfinite(r['beta']) for r in reports)
     out = proc.stop()
     assert 'ahead_gamma_nonfinite=2' in out, out
+
+
+def test_a_monitor_whose_reader_matches_late_gets_every_lockstep_report(node_process, ros_node):
+    """
+    In lockstep the ``formation`` reports are transient local (the monitor is an observer).
+
+    A monitor's reader can match a follower after its first steps (slow discovery on a
+    loaded machine): it must still get every step's report, or the sim waits for it for
+    ever (it never hears that stream) and the summary would miss samples.
+    """
+    from diagnostic_msgs.msg import DiagnosticArray
+    from geometry_msgs.msg import TwistStamped
+
+    from merlin.ros_util import lockstep_qos
+    ns = '/late'
+    node_process('follower', *follower_args(ns, '-p', 'lockstep:=true'))
+    rig = Rig(ros_node, ns)
+    answers = []
+    ros_node.create_subscription(TwistStamped, f'{ns}/cmd_vel', answers.append, 500)
+    spin_until(ros_node, rig.matched)
+    ts = 0.1
+    for k in range(10):                          # steps 0..9, each answered before the next
+        rig.pub_lead(_lead(k * ts))
+        rig.pub_own(_own(k * ts))
+        spin_until(ros_node, lambda k=k: any(abs(_stamp(c) - k * ts) < 1e-9 for c in answers))
+    late = []
+    ros_node.create_subscription(DiagnosticArray, f'{ns}/formation',
+                                 lambda m: late.append(round(_stamp(m), 6)), lockstep_qos())
+    spin_until(ros_node, lambda: len(late) >= 10)
+    assert late == [round(k * ts, 6) for k in range(10)]
