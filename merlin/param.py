@@ -68,18 +68,68 @@ def wait_for_node(node, name, timeout):
         rclpy.spin_once(node, timeout_sec=0.05)
 
 
+#: Seconds without a response after which :class:`PatientCall` sends its request again.
+RESEND = 1.0
+
+
+class PatientCall:
+    """
+    A service request that is sent again until a response arrives.
+
+    A Fast DDS service drops its response when it has not yet matched the
+    client's response reader 100 ms after the request came in
+    (``failed to send response (timeout): client will not receive response``;
+    ros2/ros2#1253).  ``service_is_ready()`` cannot see that match, so on a
+    loaded machine the first request of a new client can go unanswered
+    forever.  This sends ``request`` again every ``resend`` s until any of
+    the sends is answered; use it only for requests that may be carried out
+    twice with the same outcome (the parameter services: get, list,
+    describe, and a set of the same values).
+
+    Spin the node and poll :meth:`done`; then :meth:`result` is the first
+    response.  ``sends`` counts the requests sent.
+    """
+
+    def __init__(self, client, request, resend=RESEND, clock=time.monotonic):
+        if not resend > 0.0:
+            raise ValueError(f'resend = {resend!r} s must be > 0')
+        self.client, self.request, self.resend, self.clock = client, request, resend, clock
+        self.futures = []
+        self.sends = 0
+        self._send()
+
+    def _send(self):
+        self.futures.append(self.client.call_async(self.request))
+        self.sends += 1
+        self.sent = self.clock()
+
+    def done(self):
+        """Return whether a response arrived; sends again after ``resend`` s without one."""
+        if any(f.done() for f in self.futures):
+            return True
+        if self.clock() - self.sent >= self.resend:
+            self._send()
+        return False
+
+    def result(self):
+        """Return the first response (call once :meth:`done` returned True)."""
+        return next(f.result() for f in self.futures if f.done())
+
+
 def call(node, srv_type, service, request, timeout):
-    """Call ``service`` and return the response; :class:`Refused` on a timeout."""
+    """Call ``service`` (a :class:`PatientCall`); the response, :class:`Refused` on a timeout."""
     import rclpy
     client = node.create_client(srv_type, service)
     try:
         if not client.wait_for_service(timeout_sec=timeout):
             raise Refused(f'service {service} not available within {timeout} s')
-        future = client.call_async(request)
-        rclpy.spin_until_future_complete(node, future, timeout_sec=timeout)
-        if not future.done():
-            raise Refused(f'no response from {service} within {timeout} s')
-        return future.result()
+        end = time.monotonic() + timeout
+        pending = PatientCall(client, request)
+        while not pending.done():
+            if time.monotonic() > end:
+                raise Refused(f'no response from {service} within {timeout} s')
+            rclpy.spin_once(node, timeout_sec=0.05)
+        return pending.result()
     finally:
         node.destroy_client(client)
 

@@ -88,6 +88,11 @@ def per_step_topics(scn):
     return [f'/{r}/convoy' for r in scn.robots]
 
 
+def source_ack_topics(scn):
+    """Return the lockstep sources' ack topics: none (a convoy's agents read the sim)."""
+    return []
+
+
 def plot_bag(scn, bag, out):
     """Paths, radial and spacing errors from a recording; the plot's path."""
     from merlin.sim.record import read_odometry

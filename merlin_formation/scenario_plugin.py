@@ -6,6 +6,7 @@ its validated scenario (:func:`from_doc`), the start-up check, the node
 list, the offline run, the topics to record and to wait for, the plot of a
 recording and the text form of the summary.  No rclpy here.
 """
+from merlin.sim.lockstep import ACK_SUFFIX
 from merlin.sim.scenario import base_topics
 from merlin_formation import scenario as S
 from merlin_formation.params import gain_errors
@@ -72,6 +73,23 @@ def station_topics(scn):
 def per_step_topics(scn):
     """Topics with one message per step that a complete recording holds."""
     return [f'/{lk.follower}/formation' for lk in scn.links]
+
+
+def source_ack_topics(scn):
+    """
+    Return the ack topics of the lockstep sources (docs/lockstep.md): buffers, cameras.
+
+    A source acks ``t_{k+1}`` once it has handled its input of step ``k``;
+    the runner stops the nodes only when every source acked the step after
+    the last one, so that no source's final counts miss the last input.
+    """
+    out = []
+    for lk in scn.links:
+        if lk.follower in scn.cameras:
+            out.append(f'/{lk.follower}/target/pose{ACK_SUFFIX}')
+        elif lk.delay is not None:
+            out.append(f'/{lk.follower}/leader/odom{ACK_SUFFIX}')
+    return out
 
 
 def plot_bag(scn, bag, out):

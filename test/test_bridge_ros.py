@@ -26,6 +26,7 @@ pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402,I100
 from geometry_msgs.msg import TwistStamped  # noqa: E402
+from merlin.param import PatientCall  # noqa: E402
 from merlin.ros_util import diag_values, fill_cmd, odom_to_state, stamp_to_sec  # noqa: E402
 from merlin_bridge.protocol import (AuthKey, CommandFlags, CommandFrame, decode,  # noqa: E402
                                     HeartbeatFrame, Sender, StateFlags, StateFrame, to_us)
@@ -367,9 +368,9 @@ def test_bridge_refuses_bad_live_changes(ros, procs, peer_factory):
         req = SetParameters.Request(parameters=[Parameter(
             name=name, value=ParameterValue(type=ParameterType.PARAMETER_DOUBLE,
                                             double_value=value))])
-        future = client.call_async(req)
-        ros.spin_until(future.done, f'set {name}', [bridge])
-        return future.result().results[0]
+        call = PatientCall(client, req)
+        ros.spin_until(call.done, f'set {name}', [bridge])
+        return call.result().results[0]
     bad = set_double('cmd_timeout', 0.05)              # shorter than the watchdog period
     assert not bad.successful and 'heartbeat_rate' in bad.reason and 'cmd_timeout' in bad.reason
     bad = set_double('beta_max', 1.6)                  # outside the declared range

@@ -92,6 +92,75 @@ def test_param_labels_follow_ros2_param_get():
     assert P.absolute_name('merlin2/follower') == '/merlin2/follower'
 
 
+class _Future:
+    def __init__(self):
+        self.value = None
+
+    def done(self):
+        return self.value is not None
+
+    def result(self):
+        return self.value
+
+
+class _LossyClient:
+    """A client whose first ``lost`` responses never arrive (ros2/ros2#1253)."""
+
+    def __init__(self, lost):
+        self.lost = lost
+        self.futures = []
+
+    def call_async(self, request):
+        self.futures.append(_Future())
+        return self.futures[-1]
+
+    def answer(self):
+        """Answer every request so far; the first ``lost`` answers are dropped."""
+        for i, f in enumerate(self.futures):
+            if i >= self.lost and f.value is None:
+                f.value = f'response {i + 1}'
+
+
+class _Clock:
+    def __init__(self):
+        self.t = 0.0
+
+    def __call__(self):
+        return self.t
+
+
+def test_patient_call_sends_again_after_resend_seconds_until_answered():
+    client, clock = _LossyClient(lost=2), _Clock()
+    call = P.PatientCall(client, 'req', resend=1.0, clock=clock)
+    client.answer()
+    assert not call.done() and call.sends == 1
+    clock.t = 0.999                        # just inside: no second send yet
+    assert not call.done() and call.sends == 1
+    clock.t = 1.0                          # at resend: sent again
+    client.answer()
+    assert not call.done() and call.sends == 2
+    clock.t = 2.0
+    assert not call.done() and call.sends == 3
+    client.answer()                        # the third send is the first one answered
+    assert call.done() and call.result() == 'response 3'
+    clock.t = 10.0
+    assert call.done() and call.sends == 3  # answered: never sent again
+
+
+def test_patient_call_answered_at_once_sends_once():
+    client, clock = _LossyClient(lost=0), _Clock()
+    call = P.PatientCall(client, 'req', clock=clock)
+    client.answer()
+    clock.t = 5.0
+    assert call.done() and call.result() == 'response 1' and call.sends == 1
+
+
+@pytest.mark.parametrize('resend', [0.0, -1.0, float('nan')])
+def test_patient_call_refuses_a_resend_period_that_is_not_positive(resend):
+    with pytest.raises(ValueError, match=r'resend = .* s must be > 0'):
+        P.PatientCall(_LossyClient(0), 'req', resend=resend)
+
+
 @pytest.mark.ros
 def test_topic_pub_once_reaches_a_subscriber(ros_node):
     from geometry_msgs.msg import TwistStamped

@@ -11,6 +11,7 @@ rejected message.
 import math
 import time
 
+from merlin.param import PatientCall
 import pytest
 
 from rosutil import spin_until
@@ -315,11 +316,11 @@ def test_clock_skew_of_plus_and_minus_0_3_s(node_process, ros_node):
     from rcl_interfaces.srv import SetParameters
     cli = ros_node.create_client(SetParameters, '/skewp/follower/set_parameters')
     spin_until(ros_node, cli.service_is_ready)
-    fut = cli.call_async(SetParameters.Request(parameters=[Parameter(
+    call = PatientCall(cli, SetParameters.Request(parameters=[Parameter(
         name='stamp_offset', value=ParameterValue(type=ParameterType.PARAMETER_DOUBLE,
                                                   double_value=0.0))]))
-    spin_until(ros_node, fut.done)
-    res = fut.result().results[0]
+    spin_until(ros_node, call.done)
+    res = call.result().results[0]
     assert not res.successful and 'stamp_offset (fault injection) is fixed' in res.reason
     assert 'stamp_offset 0.3 s' in plus.stop()
     assert 'leader_future=%d' % m.n_lead in minus.stop()

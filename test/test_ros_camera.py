@@ -11,7 +11,8 @@ import pytest
 
 rclpy = pytest.importorskip('rclpy')
 
-from rosutil import merlin_cmd, spin_until  # noqa: E402
+from merlin.param import PatientCall  # noqa: E402,I100
+from rosutil import merlin_cmd, spin_until  # noqa: E402,I100
 
 pytestmark = pytest.mark.ros
 
@@ -60,9 +61,9 @@ def test_live_changes_of_a_relative_follower_are_checked_the_same_way(node_proce
         v = (ParameterValue(type=ParameterType.PARAMETER_STRING, string_value=value)
              if isinstance(value, str) else
              ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=value))
-        fut = cli.call_async(SetParameters.Request(parameters=[Parameter(name=name, value=v)]))
-        spin_until(n, fut.done)
-        return fut.result().results[0]
+        call = PatientCall(cli, SetParameters.Request(parameters=[Parameter(name=name, value=v)]))
+        spin_until(n, call.done)
+        return call.result().results[0]
 
     r = set_param('source', 'leader')
     assert not r.successful and 'source, target_speed and leader_reports are fixed at start' \

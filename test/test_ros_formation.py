@@ -11,6 +11,7 @@ import subprocess
 import sys
 import time
 
+from merlin.param import PatientCall
 import pytest
 
 from rosutil import children, spin_until
@@ -131,9 +132,9 @@ def test_unstable_gains_set_live_are_refused(node_process, ros_node):
     def set_k(value):
         req = SetParameters.Request(parameters=[Parameter(name='k_rho', value=ParameterValue(
             type=ParameterType.PARAMETER_DOUBLE, double_value=value))])
-        fut = cli.call_async(req)
-        spin_until(n, fut.done)
-        return fut.result().results[0]
+        call = PatientCall(cli, req)
+        spin_until(n, call.done)
+        return call.result().results[0]
 
     bad = set_k(3.0)
     assert not bad.successful and 'k_rho = 3.0' in bad.reason and '1.69' in bad.reason

@@ -137,6 +137,8 @@ def assert_exact(run, scenario, duration=None, recorded=True):
         res = simulate(scn, duration)
         steps = len(res.t)
         assert counts['steps'] == steps - 1, counts
+        # every source handled the last step's input before the nodes were stopped
+        assert not [line for line in run.stderr if 'no ack of t' in line], 'a source did not ack'
         # every step was answered by every robot (the last step's answers may come
         # after the sim stopped: nothing waits for them)
         assert (steps - 1) * len(scn.robots) <= counts['answers'] <= steps * len(scn.robots)
@@ -361,3 +363,38 @@ def test_drop_after_lets_a_run_go_on_without_a_silent_robot_and_logs_it(tmp_path
     assert 'dropping merlin5 from the lockstep after 1 timeouts' in sim_log, sim_log[-2000:]
     got = json.loads(run.stdout)
     assert set(got['followers']) == {'merlin2', 'merlin3', 'merlin4', 'merlin5'}
+
+
+def test_the_runners_recorder_sees_every_sources_acks_including_those_sent_before_it(ros_node):
+    """The end-of-run wait (invariant 7): ``unacked`` lists a source until it acked the step."""
+    from geometry_msgs.msg import PointStamped
+    from merlin.ros_util import lockstep_qos
+    from merlin.sim.lockstep import ACK_SUFFIX, step_ns
+    from merlin.sim.recorder import Recorder
+    from rosutil import spin_until
+    ts = 0.1
+    early, late = f'/cam{os.getpid()}/target/pose{ACK_SUFFIX}', f'/buf{os.getpid()}/o{ACK_SUFFIX}'
+    pubs = {t: ros_node.create_publisher(PointStamped, t, lockstep_qos()) for t in (early, late)}
+    msg = PointStamped()
+
+    def ack(topic, k):
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(step_ns(k, ts), 1_000_000_000)
+        pubs[topic].publish(msg)
+    for k in range(4):                   # before the recorder exists: transient local
+        ack(early, k)
+    rec = Recorder([], set(), ts, acks=[early, late])
+    ros_node.executor_.add_node(rec)
+    try:
+        assert rec.unacked(step_ns(0, ts)) == [early, late]      # nothing heard yet
+        spin_until(ros_node, lambda: rec.unacked(step_ns(3, ts)) == [late])
+        assert rec.unacked(step_ns(4, ts)) == [early, late]      # step 4: just past
+        spin_until(ros_node, lambda: rec.count_publishers(late) == 1)
+        spin_until(ros_node, lambda: pubs[late].get_subscription_count() == 1)
+        ack(late, 4)
+        spin_until(ros_node, lambda: rec.unacked(step_ns(4, ts)) == [early])
+        ack(early, 4)
+        spin_until(ros_node, lambda: rec.unacked(step_ns(4, ts)) == [])
+        assert rec.unacked(step_ns(5, ts)) == [early, late]
+    finally:
+        ros_node.executor_.remove_node(rec)
+        rec.destroy_node()

@@ -3,16 +3,19 @@ In-process recorder of the scenario runner: every scenario topic to MCAP.
 
 Subscriptions take the serialized CDR bytes (``raw=True``) and hand them to
 :class:`merlin.sim.record.BagWriter` unchanged, stamped with sim time.
-It also follows ``/clock`` for the runner's progress and real-time factor;
-without a bag that is all it subscribes to.
+It also follows ``/clock`` for the runner's progress and real-time factor,
+and the lockstep sources' acks, so that the runner stops the nodes only
+once every source has handled the last step's input; without a bag that
+is all it subscribes to.
 """
 import importlib
 import struct
 import time
 
 
-from merlin.ros_util import stamp_to_sec
-from merlin.sim.lockstep import OBSERVED_TOPIC, ObserverProgress
+from geometry_msgs.msg import PointStamped
+from merlin.ros_util import lockstep_qos, stamp_to_sec
+from merlin.sim.lockstep import OBSERVED_TOPIC, ObserverProgress, stamp_ns
 
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
@@ -39,10 +42,12 @@ class Recorder(Node):
     plug-in's ``recorded_topics``); ``station`` names the topics that the
     station process (sim, leader or target, monitor) publishes, which the
     runner does not wait for before starting it.  Without a bag only
-    ``/clock`` is read, for progress.
+    ``/clock`` is read, for progress.  ``acks`` are the ack topics of the
+    lockstep sources (the plug-in's ``source_ack_topics``); :meth:`unacked`
+    says which have not acked a step yet.
     """
 
-    def __init__(self, topics, station, ts, bag_path=None):
+    def __init__(self, topics, station, ts, bag_path=None, acks=()):
         super().__init__('scenario_recorder')
         self.topics = list(topics)
         self.station = set(station)
@@ -69,6 +74,19 @@ class Recorder(Node):
                                      qos, raw=True)
         # /clock also deserialized, for progress
         self.create_subscription(Clock, '/clock', self.on_clock, qos)
+        self.acked = dict.fromkeys(acks)         # ack topic -> newest stamp [ns]
+        for topic in self.acked:                 # transient local: none missed
+            self.create_subscription(PointStamped, topic,
+                                     lambda m, topic=topic: self.on_ack(topic, m), lockstep_qos())
+
+    def on_ack(self, topic, msg):
+        t_ns = stamp_ns(msg.header.stamp)
+        old = self.acked[topic]
+        self.acked[topic] = t_ns if old is None else max(old, t_ns)
+
+    def unacked(self, t_ns):
+        """Return the ack topics whose newest ack is older than step ``t_ns`` [ns]."""
+        return [t for t, got in self.acked.items() if got is None or got < t_ns]
 
     def unmatched(self, exclude_station=False):
         """

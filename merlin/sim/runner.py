@@ -32,6 +32,7 @@ import time
 
 from merlin.sim import faults as F
 from merlin.sim import scenario as S
+from merlin.sim.lockstep import step_ns
 
 
 def parse_args(argv):
@@ -395,7 +396,8 @@ def run_ros(scn, args, out):
             traffic['setup'] = net.traffic()
         rclpy.init(args=[])
         rec = Recorder(plug.recorded_topics(scn), plug.station_topics(scn), scn.ts,
-                       out / 'bag' if record else None)
+                       out / 'bag' if record else None,
+                       acks=() if args.free_run else plug.source_ack_topics(scn))
         ex = SingleThreadedExecutor()
         ex.add_node(rec)
         # the station (the sim's process) starts last, once the recorder hears every
@@ -455,6 +457,16 @@ def run_ros(scn, args, out):
         while record and gapless and time.monotonic() < end and not procs.dead() and any(
                 rec.counts().get(t, 0) < steps for t in plug.per_step_topics(scn)):
             ex.spin_once(timeout_sec=0.05)
+        # and every lockstep source has handled the last step's input (it then acks
+        # the step after it): no controller waits for that input, so a source
+        # stopped earlier would log final counts that miss it (docs/lockstep.md)
+        after_end = step_ns(steps, scn.ts)
+        end = time.monotonic() + 10.0
+        while gapless and time.monotonic() < end and not procs.dead() and rec.unacked(after_end):
+            ex.spin_once(timeout_sec=0.05)
+        if gapless and rec.unacked(after_end):
+            log(args.quiet, f'[scenario] no ack of t = {after_end * 1e-9:.2f} s (the end) from '
+                f'{rec.unacked(after_end)}: their final counts may miss the last step')
         usage = procs.usage()
         if net is not None:
             traffic['end'] = net.traffic()
@@ -465,8 +477,7 @@ def run_ros(scn, args, out):
         procs.stop(grace=10.0 if done else 1.0)
         if rec is not None:
             rec.close()
-        if rec is not None:     # destroyed once the results are out (main): it may hang
-            DDS_TEARDOWN.append(rec.destroy_node)
+            DDS_TEARDOWN.append(rec.destroy_node)   # once the results are out (main): may hang
         if net is not None:
             net.close()
     if not summary_file.is_file():

@@ -159,7 +159,7 @@ def controller(name):
     scenario; it has ``name``, ``path``, ``duration``, ``ts``, ``robots``
     and ``controller``), ``check(scn)``, ``node_specs(scn, **options)``,
     ``run_offline(scn, duration, out, plot)``, ``recorded_topics(scn)``,
-    ``per_step_topics(scn)``, ``station_topics(scn)``,
+    ``per_step_topics(scn)``, ``source_ack_topics(scn)``, ``station_topics(scn)``,
     ``plot_bag(scn, bag, out)`` and ``format_summary(summary)``.
     """
     eps = controllers()
