@@ -200,8 +200,13 @@ def test_a_robots_link_down_for_3_s_stops_only_that_robot_and_it_recovers(tmp_pa
     assert [f['kind'] for f in got['faults']] == ['link_down', 'link_up'], got['faults']
     t_down, t_up = got['faults'][0]['t'], got['faults'][1]['t']
     sim_log = (run.out / 'logs' / 'sim.log').read_text()
-    stale = re.findall(r'\[sim\]: (\w+): command stale', sim_log)
-    assert stale == ['merlin5'], run.explain(f'stale commands of {stale}')
+    # one stop, in the outage: the follower's watchdog stop, which reaches the sim once
+    # the link is back, zeroes the speeds but is no fresh command (no second stop)
+    stale = re.findall(r'\[sim\]: (\w+): command stale .* at t = ([\d.]+) s', sim_log)
+    assert [r for r, _ in stale] == ['merlin5'], run.explain(f'stale commands of {stale}')
+    assert t_down < float(stale[0][1]) < t_up, (stale, t_down, t_up)
+    sim_counts = dict(re.findall(r'(\w+)=(\d+)', sim_log.split('counts: ')[-1]))
+    assert int(sim_counts['watchdog_commands']) >= 1, sim_counts
     assert 'own odometry silent' in (run.out / 'logs' / 'merlin5_follower.log').read_text()
     for f in others:
         assert 'silent' not in (run.out / 'logs' / f'{f}_follower.log').read_text(), f

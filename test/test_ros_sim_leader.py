@@ -36,6 +36,53 @@ def test_sim_saturates_and_stops_a_robot_whose_commands_go_stale(node_process, r
     assert (a.x, a.y) == pytest.approx((b.x, b.y))                      # and it stands still
 
 
+def test_a_watchdog_stop_halts_the_car_at_once_but_is_no_fresh_command(node_process, ros_node):
+    """
+    Free run: a watchdog stop zeroes the car's speeds at once but is no fresh command.
+
+    A follower's watchdog stop (``frame_id: watchdog``) does not refresh the
+    command's age: a robot whose follower lost its odometry is stopped once,
+    as stale, however many watchdog stops follow.
+    """
+    from diagnostic_msgs.msg import DiagnosticArray
+    from geometry_msgs.msg import TwistStamped
+    from nav_msgs.msg import Odometry
+
+    from merlin.ros_util import fill_cmd, odom_to_state
+    from merlin.sim.lockstep import WATCHDOG
+    node_process('sim', '--ros-args', '-p', 'robots:=[s1]', '-p', 'lockstep:=false',
+                 '-p', 'rate:=1.0', '-p', 'cmd_timeout:=0.3', '-p', 'v_max:=1.0',
+                 '-p', 'publish_clock:=false')
+    n = ros_node
+    states, counts = [], []
+    n.create_subscription(Odometry, '/s1/odom', lambda m: states.append(odom_to_state(m)), 50)
+    n.create_subscription(DiagnosticArray, '/diagnostics', lambda m: counts.append(
+        {v.key: v.value for v in m.status[0].values}), 10)
+    pub = n.create_publisher(TwistStamped, '/s1/cmd_vel', 10)
+    spin_until(n, lambda: pub.get_subscription_count() and len(states) > 2)
+
+    def send(v, frame_id=''):
+        pub.publish(fill_cmd(TwistStamped(), states[-1].t, v, 0.0, frame_id=frame_id))
+        n.executor_.spin_once(timeout_sec=0.05)
+
+    end = time.monotonic() + 1.5
+    while time.monotonic() < end:
+        send(1.0)
+    assert states[-1].v == pytest.approx(1.0)
+    stop_from = states[-1].t
+    # watchdog stops, stamped fresh, until the sim reports 1 s (> cmd_timeout) later
+    end = time.monotonic() + 20.0
+    while time.monotonic() < end and not (counts and float(counts[-1]['t']) >= stop_from + 1):
+        send(0.0, WATCHDOG)
+    c = counts[-1]
+    assert float(c['t']) >= stop_from + 1, c
+    assert int(c['watchdog_commands']) >= 5, c
+    assert int(c['stale_stops']) == 1, c       # stale, although the stops keep coming
+    assert int(c['commands_old']) == 0, c
+    after = [s for s in states if stop_from + 0.3 < s.t <= float(c['t'])]
+    assert after and all(s.v == 0.0 for s in after)    # and halted at once
+
+
 def test_leader_drives_its_path_and_relays_teleop(node_process, ros_node):
     from geometry_msgs.msg import TwistStamped
     from nav_msgs.msg import Odometry

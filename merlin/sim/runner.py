@@ -352,6 +352,18 @@ def clock_readers(specs):
     return n
 
 
+def spin_while(ex, busy, seconds, alive):
+    """
+    Spin the executor ``ex`` while ``busy()`` and ``alive()`` hold, for at most ``seconds``.
+
+    Returns the last ``busy()``: truthy when the wait ended without it clearing.
+    """
+    end = time.monotonic() + seconds
+    while busy() and alive() and time.monotonic() < end:
+        ex.spin_once(timeout_sec=0.05)
+    return busy()
+
+
 def run_ros(scn, args, out):
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
@@ -406,14 +418,12 @@ def run_ros(scn, args, out):
         t_first = time.monotonic()
         for spec in specs[1:]:
             procs.start(spec, scn.params_file)
-        if record:
-            waiting = rec.unmatched(exclude_station=True)
-            end = time.monotonic() + 30.0
-            while waiting and time.monotonic() < end and not procs.dead():
-                ex.spin_once(timeout_sec=0.05)
-                waiting = rec.unmatched(exclude_station=True)
-            if waiting:
-                log(args.quiet, f'[scenario] recording starts without publishers on {waiting}')
+
+        def alive():
+            return not procs.dead()
+        if record and spin_while(ex, lambda: rec.unmatched(exclude_station=True), 30.0, alive):
+            log(args.quiet, '[scenario] recording starts without publishers on '
+                f'{rec.unmatched(exclude_station=True)}')
         procs.start(station, scn.params_file)
         log(args.quiet, f'[scenario] {scn.name}: {len(specs)} processes, logs in {out / "logs"}'
             + (f', {len(net.hosts)} hosts' if net is not None else ''))
@@ -446,25 +456,19 @@ def run_ros(scn, args, out):
         wall = rec.wall_elapsed()
         # the monitor writes its summary once it has every robot's last odometry;
         # stopping it earlier would cut samples that are still in its queue
-        end = time.monotonic() + 30.0
-        while not summary_file.is_file() and time.monotonic() < end and \
-                len(procs.dead()) <= len(exited):
-            ex.spin_once(timeout_sec=0.05)
+        spin_while(ex, lambda: not summary_file.is_file(), 30.0,
+                   lambda: len(procs.dead()) <= len(exited))
         # and the recording holds every controller's report of every step
         steps = int(round(duration / scn.ts)) + 1
-        end = time.monotonic() + 10.0
         gapless = not (exited or schedule.fired)      # a fault leaves gaps in the recording
-        while record and gapless and time.monotonic() < end and not procs.dead() and any(
-                rec.counts().get(t, 0) < steps for t in plug.per_step_topics(scn)):
-            ex.spin_once(timeout_sec=0.05)
+        if record and gapless:
+            spin_while(ex, lambda: any(rec.counts().get(t, 0) < steps
+                                       for t in plug.per_step_topics(scn)), 10.0, alive)
         # and every lockstep source has handled the last step's input (it then acks
         # the step after it): no controller waits for that input, so a source
         # stopped earlier would log final counts that miss it (docs/lockstep.md)
         after_end = step_ns(steps, scn.ts)
-        end = time.monotonic() + 10.0
-        while gapless and time.monotonic() < end and not procs.dead() and rec.unacked(after_end):
-            ex.spin_once(timeout_sec=0.05)
-        if gapless and rec.unacked(after_end):
+        if gapless and spin_while(ex, lambda: rec.unacked(after_end), 10.0, alive):
             log(args.quiet, f'[scenario] no ack of t = {after_end * 1e-9:.2f} s (the end) from '
                 f'{rec.unacked(after_end)}: their final counts may miss the last step')
         usage = procs.usage()

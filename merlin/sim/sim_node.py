@@ -17,7 +17,9 @@ answer within ``lockstep_timeout`` (``start_timeout`` for the first step,
 which includes discovery) is an error: the sim names it and the step and
 exits with code 3, unless ``lockstep_drop_after`` allows dropping the robot.
 Without lockstep a robot whose command is older than ``cmd_timeout`` (sim
-time) is stopped, as MERLIN's on-board safety does.
+time) is stopped, as MERLIN's on-board safety does; a watchdog stop sets its
+speeds to zero at once but is no fresh command, so a robot whose follower
+lost its odometry stays stopped until a real command comes (one stop).
 """
 import random
 import time
@@ -140,12 +142,17 @@ class SimNode(Node):
                 if self.phase == 'wait' and self.rate == 0.0 and self.answers.complete():
                     self.advance()
             return
+        if msg.header.frame_id == WATCHDOG:
+            # free-running: a watchdog stop applies at once (robots first), but it is no
+            # fresh command: a robot whose commands are stale stays stopped (one stop)
+            self.answers.counts['watchdog_commands'] += 1   # as in lockstep
+            r.v = r.omega = 0.0
+            return
         t = stamp_to_sec(msg.header.stamp)
-        if msg.header.frame_id != WATCHDOG and r.cmd_t is not None and t < r.cmd_t:
+        if r.cmd_t is not None and t < r.cmd_t:
             self.counts['commands_old'] += 1
             return
-        # free-running: a watchdog stop applies at once (robots first)
-        r.cmd_t = max(t, r.cmd_t or t)
+        r.cmd_t = t
         r.v = msg.twist.linear.x
         r.omega = msg.twist.angular.z
 
@@ -263,7 +270,8 @@ class SimNode(Node):
                 if not r.stopped and r.cmd_t is not None:
                     self.counts['stale_stops'] += 1
                     self.get_logger().warning(f'{r.name}: command stale '
-                                              f'(> cmd_timeout {self.cmd_timeout} s): stopping')
+                                              f'(> cmd_timeout {self.cmd_timeout} s) at t = '
+                                              f'{self.t:.2f} s: stopping')
                 r.stopped = True
             else:
                 r.stopped = False
