@@ -34,6 +34,7 @@ import signal
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from test_ros_lockstep import log_tails, Run, sim_counts
@@ -97,7 +98,10 @@ def test_the_leader_host_dying_stops_the_follower_in_time_and_it_resumes(tmp_pat
     ``t_kill - delay_min`` (the buffer delays every message by >= 0.5 s), so
     the leader data is stale (> leader_timeout = 1.5 s) by the first own
     step after ``t_kill + 1.5 - 0.5``: the stop is within leader_timeout + ts
-    of the kill with 0.5 s to spare for the runner's view of the clock.
+    of the kill with 0.5 s to spare.  ``t_kill`` is the sim time at the kill:
+    the runner fires at the newest ``/clock`` (read in a thread of its own,
+    not the recorder's view, which lags on a loaded machine) and signals every
+    process of the host before it waits for any.
     """
     from merlin_formation import faults as FF
     from merlin_formation import scenario as S
@@ -229,15 +233,18 @@ def test_the_convoy_target_dying_stops_every_agent_in_time_and_they_resume(tmp_p
     """
     ``convoy_experiment`` at 0.5x: the target process killed at t = 3 s, restarted at 6 s.
 
-    Every agent's first stop command comes within target_timeout + ts of the
-    newest target sample it could hold (the last one recorded before the
-    kill), it says why, and every agent moves again after the restart.
+    No agent moves on target data older than target_timeout: every command
+    stamped later than target_timeout after the newest target sample it could
+    hold (the last one recorded before the kill) is a stop, and there is
+    one.  The bound is on stamps, not on the first stop: a loaded machine
+    makes an agent skip steps (its own odometry queue keeps the newest), so
+    its first step past the bound may come a few periods after it.  Every
+    agent says why, and moves again after the restart.
     """
     from merlin.sim.faults import first_moving, first_stop
     from merlin_convoy.params import AGENT
     from merlin_formation.record import read_commands, read_odometry
     timeout = next(p.default for p in AGENT if p.name == 'target_timeout')
-    ts = 0.01                                     # config/convoy_experiment.yaml
     robots = ['merlin1', 'merlin2', 'merlin3']
     with Run(tmp_path, 'convoy_experiment', '--free-run', '--rate', '0.5', '--duration', '10',
              '--fault', 'kill:target/target@3', '--fault', 'restart:target/target@6') as run:
@@ -253,10 +260,13 @@ def test_the_convoy_target_dying_stops_every_agent_in_time_and_they_resume(tmp_p
     for r in robots:
         c = cmds[r][cmds[r][:, 3] == 0.0]
         t_stop = first_stop(c[:, 0], c[:, 1], last)
-        assert t_stop is not None, run.explain(f'{r} never stopped')
-        assert 0.0 < t_stop - last <= timeout + ts + 1e-6, run.explain(
-            f'{r} stopped {t_stop - last:.3f} s after the last target sample > target_timeout '
-            f'{timeout} + ts {ts} s')
+        assert t_stop is not None and t_stop > last, run.explain(f'{r} never stopped')
+        past = c[(c[:, 0] > last + timeout + 1e-9) & (c[:, 0] < t_back)]
+        assert len(past) and t_stop <= past[0, 0], run.explain(f'{r}: no step past the bound')
+        moving = past[np.abs(past[:, 1]) > 1e-9]
+        assert not len(moving), run.explain(
+            f'{r} moved at t = {moving[0, 0]:.3f} s on target data {moving[0, 0] - last:.3f} s '
+            f'old > target_timeout {timeout} s')
         assert first_moving(c[:, 0], c[:, 1], max(t_back, t_stop)) is not None, \
             run.explain(f'{r} never moved again')
         log = (run.out / 'logs' / f'{r}_convoy_agent.log').read_text()

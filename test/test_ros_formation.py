@@ -88,23 +88,25 @@ def test_stale_leader_stops_the_follower_and_it_resumes(node_process, ros_node):
                and n.count_publishers('/stale/cmd_vel') and n.count_publishers('/stale/formation'))
     t0 = time.time()
 
-    def drive(seconds, with_leader):
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
+    def drive_until(cond, with_leader, timeout=20.0):
+        """Send odometry every 0.1 s until ``cond()`` (a loaded machine may answer late)."""
+        end = time.monotonic() + timeout
+        while not (views and cmds and cond()):
+            assert time.monotonic() < end, f'not within {timeout} s: {views[-1:]}'
             t = time.time() - t0
             if with_leader:
                 lead.publish(_odom(t, 0.5 * t, 0.0, 0.0, 0.5))
             own.publish(_odom(t, 0.5 * t - 2.0, -0.5, 0.0, 0.5))
             n.executor_.spin_once(timeout_sec=0.1)
 
-    drive(1.5, True)
-    assert views and views[-1]['status'] == 'ok' and cmds[-1].twist.linear.x != 0.0
-    drive(2.0, False)                                   # leader silent > leader_timeout
-    assert views[-1]['status'] == 'stale'
-    assert cmds[-1].twist.linear.x == 0.0 and cmds[-1].twist.angular.z == 0.0
-    assert views[-1]['delay'] > 1.0
-    drive(1.0, True)                                    # fresh data again
-    assert views[-1]['status'] == 'ok' and cmds[-1].twist.linear.x != 0.0
+    def moving():
+        return cmds[-1].twist.linear.x != 0.0
+
+    drive_until(lambda: views[-1]['status'] == 'ok' and moving(), True)
+    drive_until(lambda: views[-1]['status'] == 'stale' and not moving(), False)   # silent
+    assert views[-1]['delay'] > 1.0                     # > leader_timeout
+    assert cmds[-1].twist.angular.z == 0.0
+    drive_until(lambda: views[-1]['status'] == 'ok' and moving(), True)           # fresh again
 
 
 @pytest.mark.parametrize('args,needle', [

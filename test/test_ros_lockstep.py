@@ -30,7 +30,7 @@ import time
 import numpy as np
 import pytest
 
-from rosutil import alive, children
+from rosutil import alive, children, spin_until
 
 rclpy = pytest.importorskip('rclpy')
 pytestmark = pytest.mark.ros
@@ -371,7 +371,6 @@ def test_the_runners_recorder_sees_every_sources_acks_including_those_sent_befor
     from merlin.ros_util import lockstep_qos
     from merlin.sim.lockstep import ACK_SUFFIX, step_ns
     from merlin.sim.recorder import Recorder
-    from rosutil import spin_until
     ts = 0.1
     early, late = f'/cam{os.getpid()}/target/pose{ACK_SUFFIX}', f'/buf{os.getpid()}/o{ACK_SUFFIX}'
     pubs = {t: ros_node.create_publisher(PointStamped, t, lockstep_qos()) for t in (early, late)}
@@ -398,3 +397,32 @@ def test_the_runners_recorder_sees_every_sources_acks_including_those_sent_befor
     finally:
         ros_node.executor_.remove_node(rec)
         rec.destroy_node()
+
+
+def test_the_runners_clock_watch_follows_clock_while_its_main_thread_is_busy(ros_node):
+    """
+    Faults fire at the newest ``/clock``, not at the recorder's view of it.
+
+    The main thread spins nothing here (a recorder behind on its backlog):
+    the watch's own thread still reads every ``/clock``.
+    """
+    from merlin.sim.lockstep import step_ns
+    from merlin.sim.recorder import ClockWatch
+    from rosgraph_msgs.msg import Clock
+    pub = ros_node.create_publisher(Clock, '/clock', 10)
+    watch = ClockWatch()
+    try:
+        spin_until(ros_node, lambda: pub.get_subscription_count() >= 1)
+        assert watch.t == 0.0
+        msg = Clock()
+        for k in range(1, 31):
+            msg.clock.sec, msg.clock.nanosec = divmod(step_ns(k, 0.1), 1_000_000_000)
+            pub.publish(msg)
+            time.sleep(0.01)                # paces the sends; nothing is spun
+        end = time.monotonic() + 20.0
+        while watch.t < 3.0 and time.monotonic() < end:
+            time.sleep(0.02)
+        assert watch.t == 3.0
+    finally:
+        watch.close()
+        watch.node.destroy_node()

@@ -368,7 +368,7 @@ def run_ros(scn, args, out):
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
 
-    from merlin.sim.recorder import Recorder
+    from merlin.sim.recorder import ClockWatch, Recorder
 
     duration = scn.duration if args.duration is None else args.duration
     scn.duration = duration
@@ -398,7 +398,7 @@ def run_ros(scn, args, out):
     else:
         dds_environment(out, len(specs) + 1)
     procs = Processes(out, net, plug.STATION)
-    rec = None
+    rec = watch = None
     done = False
     traffic = {}
     try:
@@ -412,6 +412,7 @@ def run_ros(scn, args, out):
                        acks=() if args.free_run else plug.source_ack_topics(scn))
         ex = SingleThreadedExecutor()
         ex.add_node(rec)
+        watch = ClockWatch()
         # the station (the sim's process) starts last, once the recorder hears every
         # other node's topics: a reader that matches late misses the first messages
         station = specs[0]
@@ -440,7 +441,7 @@ def run_ros(scn, args, out):
                 exited[label] = code
                 log(args.quiet, f'[scenario] process {label} exited with code {code} at '
                     f't = {rec.t:.2f} s; going on (--keep-going)')
-            fire_faults(schedule, procs, specs, scn.params_file, rec.t,
+            fire_faults(schedule, procs, specs, scn.params_file, max(rec.t, watch.t),
                         time.monotonic() - t_wall0, exited, args.quiet, net)
             now = time.monotonic()
             if now - t_wall0 > args.timeout:
@@ -479,6 +480,9 @@ def run_ros(scn, args, out):
         thaw_frozen(schedule, procs)
         # after a failure a node may be stopped or hung: do not wait long for it
         procs.stop(grace=10.0 if done else 1.0)
+        if watch is not None:
+            watch.close()
+            DDS_TEARDOWN.append(watch.node.destroy_node)
         if rec is not None:
             rec.close()
             DDS_TEARDOWN.append(rec.destroy_node)   # once the results are out (main): may hang
@@ -531,7 +535,11 @@ def _entry(procs, label):
 
 def fire_faults(schedule, procs, specs, params_file, t, wall, exited, quiet, net=None):
     """Do every fault due at sim time ``t``; record each (sim and wall time, pid, exit code)."""
-    for fault in schedule.due(t):
+    due = schedule.due(t)
+    for fault in due:          # every kill's signal first: one host dies at one moment
+        if fault.kind == 'kill':
+            _entry(procs, fault.label)[1].send_signal(signal.SIGKILL)
+    for fault in due:
         if fault.kind in F.LINK_KINDS:
             net.link(fault.label, up=fault.kind == 'link_up')
             schedule.record(fault, t, wall)
@@ -540,8 +548,7 @@ def fire_faults(schedule, procs, specs, params_file, t, wall, exited, quiet, net
         _, p, logf = _entry(procs, fault.label)
         code = None
         if fault.kind == 'kill':
-            p.send_signal(signal.SIGKILL)
-            code = p.wait()
+            code = p.wait()                 # signalled above
         elif fault.kind == 'freeze':
             p.send_signal(signal.SIGSTOP)
         elif fault.kind == 'thaw':
