@@ -99,7 +99,7 @@ def test_the_leader_host_dying_stops_the_follower_in_time_and_it_resumes(tmp_pat
     the leader data is stale (> leader_timeout = 1.5 s) by the first own
     step after ``t_kill + 1.5 - 0.5``: the stop is within leader_timeout + ts
     of the kill with 0.5 s to spare.  ``t_kill`` is the sim time at the kill:
-    the runner fires at the newest ``/clock`` (read in a thread of its own,
+    the runner fires at the newest ``/clock`` (from a reader of its own,
     not the recorder's view, which lags on a loaded machine) and signals every
     process of the host before it waits for any.
     """

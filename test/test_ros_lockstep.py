@@ -399,12 +399,12 @@ def test_the_runners_recorder_sees_every_sources_acks_including_those_sent_befor
         rec.destroy_node()
 
 
-def test_the_runners_clock_watch_follows_clock_while_its_main_thread_is_busy(ros_node):
+def test_the_runners_clock_watch_gives_the_newest_clock_without_spinning(ros_node):
     """
     Faults fire at the newest ``/clock``, not at the recorder's view of it.
 
-    The main thread spins nothing here (a recorder behind on its backlog):
-    the watch's own thread still reads every ``/clock``.
+    Nothing is spun here (a recorder behind on its backlog): the watch
+    takes the newest ``/clock`` from its own reader.
     """
     from merlin.sim.lockstep import step_ns
     from merlin.sim.recorder import ClockWatch
@@ -420,9 +420,8 @@ def test_the_runners_clock_watch_follows_clock_while_its_main_thread_is_busy(ros
             pub.publish(msg)
             time.sleep(0.01)                # paces the sends; nothing is spun
         end = time.monotonic() + 20.0
-        while watch.t < 3.0 and time.monotonic() < end:
+        while watch.now() < 3.0 and time.monotonic() < end:
             time.sleep(0.02)
-        assert watch.t == 3.0
+        assert watch.now() == 3.0
     finally:
-        watch.close()
         watch.node.destroy_node()

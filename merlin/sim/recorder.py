@@ -10,14 +10,12 @@ is all it subscribes to.
 """
 import importlib
 import struct
-import threading
 import time
 
 from geometry_msgs.msg import PointStamped
 from merlin.ros_util import lockstep_qos, stamp_to_sec
 from merlin.sim.lockstep import OBSERVED_TOPIC, ObserverProgress, stamp_ns
 
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from rosgraph_msgs.msg import Clock
@@ -37,36 +35,29 @@ def message_type(name):
 
 class ClockWatch:
     """
-    The newest ``/clock`` [s] (:attr:`t`), read by a node in a thread of its own.
+    The newest ``/clock`` [s]: :meth:`now` takes it straight from a reader of its own.
 
     The runner fires faults at this time and records it: the recorder's
     own view (:attr:`Recorder.t`) lags when it falls behind on the
     recording (a loaded machine), and a fault fired late but recorded at
-    the earlier time would make a process seem to outlive its kill.
-    :meth:`close` stops the thread; the node is left for the DDS teardown.
+    the earlier time would make a process seem to outlive its kill.  The
+    reader keeps one sample (depth 1) and is in no executor: no thread, and
+    nothing queues behind the recording.
     """
 
     def __init__(self):
         self.t = 0.0
         self.node = Node('scenario_clock')
-        self.node.create_subscription(Clock, '/clock', self.on_clock, QoSProfile(depth=1))
-        self._ex = SingleThreadedExecutor()
-        self._ex.add_node(self.node)
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._spin, name='merlin-clock', daemon=True)
-        self._thread.start()
+        self._sub = self.node.create_subscription(Clock, '/clock', lambda msg: None,
+                                                  QoSProfile(depth=1))
 
-    def on_clock(self, msg):
-        self.t = max(self.t, stamp_to_sec(msg.clock))
-
-    def _spin(self):
-        while not self._stop.is_set():
-            self._ex.spin_once(timeout_sec=0.05)
-
-    def close(self):
-        self._stop.set()
-        self._thread.join()
-        self._ex.remove_node(self.node)
+    def now(self):
+        """Return the newest ``/clock`` [s] received so far (0 before the first)."""
+        with self._sub.handle:                    # what an executor's take does
+            got = self._sub.handle.take_message(Clock, False)
+        if got is not None:
+            self.t = max(self.t, stamp_to_sec(got[0].clock))
+        return self.t
 
 
 class Recorder(Node):

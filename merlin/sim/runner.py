@@ -441,7 +441,7 @@ def run_ros(scn, args, out):
                 exited[label] = code
                 log(args.quiet, f'[scenario] process {label} exited with code {code} at '
                     f't = {rec.t:.2f} s; going on (--keep-going)')
-            fire_faults(schedule, procs, specs, scn.params_file, max(rec.t, watch.t),
+            fire_faults(schedule, procs, specs, scn.params_file, max(rec.t, watch.now()),
                         time.monotonic() - t_wall0, exited, args.quiet, net)
             now = time.monotonic()
             if now - t_wall0 > args.timeout:
@@ -481,7 +481,6 @@ def run_ros(scn, args, out):
         # after a failure a node may be stopped or hung: do not wait long for it
         procs.stop(grace=10.0 if done else 1.0)
         if watch is not None:
-            watch.close()
             DDS_TEARDOWN.append(watch.node.destroy_node)
         if rec is not None:
             rec.close()
