@@ -211,9 +211,11 @@ def test_a_robots_link_down_for_3_s_stops_only_that_robot_and_it_recovers(tmp_pa
     for f in others:
         assert 'silent' not in (run.out / 'logs' / f'{f}_follower.log').read_text(), f
     bag = run.out / 'bag'
-    # merlin5's car stood still from cmd_timeout (0.5 s) + a step after the fault
+    # merlin5's car stood still from the sim's stop (cmd_timeout after its last command,
+    # in sim time) to the link's return; t_down is the runner's newest /clock when it
+    # took the link down, which a loaded station receives a few steps late
     odom = read_odometry(bag, ['merlin5'])['merlin5']
-    still = odom[(odom[:, 0] > t_down + 0.7) & (odom[:, 0] < t_up)]
+    still = odom[(odom[:, 0] > float(stale[0][1]) + 0.15) & (odom[:, 0] < t_up)]
     assert len(still) >= 15 and np.ptp(still[:, 1]) == 0.0 and np.ptp(still[:, 2]) == 0.0, \
         run.explain('merlin5 kept moving')
     # the others' reports kept arriving through the outage, every one ok
