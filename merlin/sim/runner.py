@@ -28,6 +28,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import threading
 import time
 
 from merlin.sim import faults as F
@@ -615,20 +616,44 @@ def teardown_dds():
 
 
 def guarded(prog, fn, *args):
-    """``(fn(*args), None)``, or ``(None, exit code)`` after one clear line on stderr."""
+    """
+    ``(fn(*args), None)``, or ``(None, exit code)`` after one clear line on stderr.
+
+    A Ctrl-C (SIGINT) while ``fn`` runs gives exit code 130, whatever error
+    it surfaces as.  rclpy's own handler shuts the ROS context down from
+    another thread at the signal, so the rclpy call the main thread is in
+    can fail with an error of its own (a pybind11 ``Unable to convert call
+    argument``, an ``RCLError``) before Python raises ``KeyboardInterrupt``.
+    The handler that records the signal is installed here, before
+    ``rclpy.init``, so that rclpy chains to it.
+    """
+    signals = []
+
+    def on_sigint(signum, frame):
+        signals.append(signum)
+        raise KeyboardInterrupt
+
+    main_thread = threading.current_thread() is threading.main_thread()
+    old = signal.signal(signal.SIGINT, on_sigint) if main_thread else None
     try:
         return fn(*args), None
-    except RuntimeError as exc:
-        sys.stderr.write(f'{prog}: {exc}\n')
-        return None, 1
     except KeyboardInterrupt:
         sys.stderr.write(f'{prog}: interrupted\n')
         return None, 130
-    except Exception as exc:       # rclpy's ExternalShutdownException: SIGTERM while spinning
-        if type(exc).__name__ != 'ExternalShutdownException':
+    except Exception as exc:
+        if signals:                            # the error is the Ctrl-C's, seen through rclpy
+            sys.stderr.write(f'{prog}: interrupted ({type(exc).__name__}: {exc})\n')
+            return None, 130
+        if isinstance(exc, RuntimeError):
+            sys.stderr.write(f'{prog}: {exc}\n')
+            return None, 1
+        if type(exc).__name__ != 'ExternalShutdownException':   # rclpy's: SIGTERM
             raise
         sys.stderr.write(f'{prog}: terminated\n')
         return None, 143
+    finally:
+        if main_thread:
+            signal.signal(signal.SIGINT, old)
 
 
 def main(args=None):
