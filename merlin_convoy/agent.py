@@ -113,6 +113,19 @@ def message_step(k, comm_every):
     return comm_every * ((k - 1) // comm_every)
 
 
+def missed_steps(t_prev, t, ts):
+    """
+    Own odometry steps between two received stamps that never reached the agent.
+
+    ``round((t - t_prev) / ts) - 1``, at least 0: the periods ``ts`` [s]
+    between the stamps ``t_prev`` and ``t`` [s], less the one that ``t``
+    ends.  In free run the own odometry reader keeps the newest samples, so
+    an agent slower than its odometry (a long optimisation, a loaded host)
+    skips steps; they are counted, never lost silently.
+    """
+    return max(0, int(round((t - t_prev) / ts)) - 1)
+
+
 class Message(NamedTuple):
     """A neighbour's message: pose at ``t`` [s, m, m, rad] and its ``gamma_j``."""
 

@@ -37,8 +37,10 @@ non-finite values, stamps beyond the receiver's time plus
 ``future_tolerance``, rule 2 on the own odometry, the target data and the
 neighbours' gamma; duplicated neighbour odometry) and a rejected one is
 counted (``<input>_<reason>``) and never used; a rejected own odometry
-message is not answered.  ``stamp_offset`` (free run only) injects clock
-skew: the node acts as if its clock were offset by that much.
+message is not answered.  Own odometry steps that never arrived (the reader
+keeps the newest) are counted in ``own_missed``.  ``stamp_offset`` (free run
+only) injects clock skew: the node acts as if its clock were offset by that
+much.
 """
 import time
 
@@ -50,7 +52,8 @@ from merlin.ros_util import (check_parked, declare_table, DiagReport, fill_cmd, 
 from merlin.sim.lockstep import DirectInput, PeerInput, stamp_ns, step_ns, StepGate
 from merlin.sim.model import yaw_rate
 from merlin_convoy import params as P
-from merlin_convoy.agent import convoy_values, ConvoyAgent, Message, message_step, target_of
+from merlin_convoy.agent import (convoy_values, ConvoyAgent, Message, message_step,
+                                 missed_steps, target_of)
 from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
@@ -101,7 +104,7 @@ class AgentNode(Node):
         self.gamma_msg = Vector3Stamped()
         self.diag = DiagReport(self.get_fully_qualified_name(), self.get_namespace())
         self.counts = {'target_stale': 0, 'watchdog_stops': 0, 'silent_neighbour_steps': 0,
-                       'repeated_answers': 0}
+                       'repeated_answers': 0, 'own_missed': 0}
         self.status = None
         self.k = 0                      # own steps (the communication rate counts them)
         self.first_t = None
@@ -284,6 +287,9 @@ class AgentNode(Node):
         if self.agent.screen('own', s.t, s[1:], now_sec(self) + self.stamp_offset,
                              self.own_newest_t):
             return              # rejected and counted: not answered, the watchdog runs on
+        if self.own_newest_t is not None:     # steps its reader overwrote, or the net lost
+            self.counts['own_missed'] += missed_steps(self.own_newest_t, s.t,
+                                                      self.ts_ns * 1e-9)
         self.own_newest_t = t = s.t
         self.last_own_wall = now_sec(self)
         self.watchdog_stopped = False

@@ -9,7 +9,8 @@ from merlin.sim import scenario as S
 from merlin.sim.lockstep import PeerInput, step_ns, StepGate
 from merlin.sim.model import Limits
 from merlin_convoy import params as P
-from merlin_convoy.agent import AgentConfig, ConvoyAgent, Message, message_step, target_of
+from merlin_convoy.agent import (AgentConfig, ConvoyAgent, Message, message_step, missed_steps,
+                                 target_of)
 from merlin_convoy.decentralized import AgentParams
 from merlin_convoy.scenario import params_doc
 from merlin_convoy.sim import applied, simulate
@@ -39,6 +40,15 @@ def test_formation_scenarios_still_load_with_the_formation_plugin():
     (0, 20, None), (1, 20, 0), (20, 20, 0), (21, 20, 20), (40, 20, 20), (41, 20, 40)])
 def test_message_step_is_the_last_sending_step_before_k(k, every, expect):
     assert message_step(k, every) == expect
+
+
+@pytest.mark.parametrize('t_prev, t, ts, expect', [
+    (0.0, 0.01, 0.01, 0), (0.0, 0.02, 0.01, 1), (4.99, 5.03, 0.01, 3),
+    (1.0, 1.1, 0.1, 0), (1.0, 1.3, 0.1, 2),
+    (1.0, 1.149, 0.1, 0), (1.0, 1.151, 0.1, 1),      # the nearest whole number of periods
+    (1.0, 1.0, 0.1, 0), (1.0, 0.5, 0.1, 0)])           # never negative
+def test_missed_steps_are_the_whole_periods_between_two_own_stamps_less_one(t_prev, t, ts, expect):
+    assert missed_steps(t_prev, t, ts) == expect
 
 
 def test_peer_input_releases_the_required_earlier_step_and_parks_without_it():

@@ -448,6 +448,59 @@ def test_convoy_agent_rejects_and_counts_bad_data(node_process, ros_node):
     assert 'ahead_gamma_nonfinite=2' in out, out
 
 
+def test_convoy_agent_counts_the_own_odometry_steps_it_never_got(node_process, ros_node):
+    """
+    Free run: own odometry on the ``ts`` grid with steps 20 and 40-42 left out.
+
+    Each sent sample is answered (the test waits for the command of its
+    stamp before the next, so no reader queue overwrites one), and the
+    agent reports ``own_missed = 4``: the steps it never got, which a slow
+    agent's reader (it keeps the newest) would otherwise lose silently.
+    """
+    from diagnostic_msgs.msg import DiagnosticArray
+    from geometry_msgs.msg import TwistStamped, Vector3Stamped
+    from nav_msgs.msg import Odometry
+
+    from merlin.ros_util import diag_values, sec_to_stamp
+    ts = 0.05
+    proc = node_process('convoy_agent', '--ros-args', '-r', '__ns:=/c1', '-p', 'ahead:=c2',
+                        '-p', 'behind:=c3', '-p', 'agents:=3', '-p', f'ts:={ts}',
+                        '-p', 'own_timeout:=5.0')
+    n = ros_node
+    cmds, reports = [], []
+    n.create_subscription(TwistStamped, '/c1/cmd_vel', cmds.append, 500)
+    n.create_subscription(DiagnosticArray, '/c1/convoy',
+                          lambda m: reports.append((_stamp(m), diag_values(m.status[0]))), 500)
+    pubs = {'own': n.create_publisher(Odometry, '/c1/odom', 500),
+            'target': n.create_publisher(Odometry, '/c1/target/odom', 500),
+            'radius': n.create_publisher(Vector3Stamped, '/c1/target/radius', 500)}
+    spin_until(n, lambda: all(p.get_subscription_count() for p in pubs.values())
+               and n.count_publishers('/c1/cmd_vel') and n.count_publishers('/c1/convoy'))
+    left_out = {20, 40, 41, 42}
+    steps = 60
+    t0 = round(time.time() - steps * ts - 2.0)   # all behind the clock: never a future stamp
+    sent = []
+    for k in range(steps):
+        if k in left_out:
+            continue
+        t = t0 + k * ts
+        radius = Vector3Stamped()
+        sec_to_stamp(t, radius.header.stamp)
+        radius.vector.x = 2.5
+        pubs['target'].publish(_odom(t, 0.0, 0.0, 0.0, 0.0))
+        pubs['radius'].publish(radius)
+        pubs['own'].publish(_odom(t, 2.5, 0.0, math.pi / 2, 0.0))
+        sent.append(t)
+        spin_until(n, lambda: cmds and abs(_stamp(cmds[-1]) - t) < 1e-6)
+        pump(n, 0.01)
+    spin_until(n, lambda: reports and abs(reports[-1][0] - sent[-1]) < 1e-6)
+    answered = sorted({round(_stamp(c), 6) for c in cmds if c.header.frame_id != 'watchdog'})
+    assert answered == [round(t, 6) for t in sent]
+    assert int(reports[-1][1]['own_missed']) == len(left_out), reports[-1]
+    out = proc.stop()
+    assert f'own_missed={len(left_out)}' in out, out
+
+
 def test_a_monitor_whose_reader_matches_late_gets_every_lockstep_report(node_process, ros_node):
     """
     In lockstep the ``formation`` reports are transient local (the monitor is an observer).

@@ -237,8 +237,9 @@ def test_the_convoy_target_dying_stops_every_agent_in_time_and_they_resume(tmp_p
     stamped later than target_timeout after the newest target sample it could
     hold (the last one recorded before the kill) is a stop, and there is
     one.  The bound is on stamps, not on the first stop: a loaded machine
-    makes an agent skip steps (its own odometry queue keeps the newest), so
-    its first step past the bound may come a few periods after it.  Every
+    makes an agent skip steps (its own odometry queue keeps the newest; it
+    counts them in ``own_missed``), so its first step past the bound may come
+    a few periods after it.  Every
     agent says why, and moves again after the restart.
     """
     from merlin.sim.faults import first_moving, first_stop
