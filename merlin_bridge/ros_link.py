@@ -85,10 +85,16 @@ class Endpoint:
         self._node = node
         self._logger = node.get_logger()
         self.key = load_key_file(p['key_file'])
+        # frames stamped before this end started are refused (a recording of an earlier
+        # session); the bound is read before the link opens: a frame that the other end
+        # sent while the port was opening (a serial port flushes its input at open) is
+        # this session's
+        started = now_sec(node)
         self.transport = open_link(p.values)
         self.path = make_path(p['robot_id'], self.key, p['replay_window'], from_robot, types,
                               p['max_clock_offset'], lambda: now_sec(node),
-                              peer=self.transport.peer, link_timeout=p['link_timeout'])
+                              peer=self.transport.peer, link_timeout=p['link_timeout'],
+                              not_before=started)
         self.rx = self.path.rx
         self.link = self.path.link
         self.tx = Sender(p['robot_id'], self.key, from_robot=not from_robot)

@@ -170,6 +170,27 @@ def test_observer_progress_is_the_slowest_live_stream_reported_every_few_steps()
     assert list(w.progress) == ['/monitor']
 
 
+def _header_cdr(sec, nanosec, frame_id, tail=b''):
+    """CDR (little-endian) of a message that starts with a std_msgs/Header."""
+    import struct
+    f = frame_id.encode() + b'\0'
+    raw = b'\x00\x01\x00\x00' + struct.pack('<iII', sec, nanosec, len(f)) + f
+    return raw + b'\0' * (-len(raw) % 8) + tail
+
+
+@pytest.mark.parametrize('raw, want', [
+    (_header_cdr(4, 500_000_000, 'base_link', b'\0' * 48), 4_500_000_000),
+    (_header_cdr(1798078242, 230192700, 'watchdog', b'\0' * 48), None),    # no step's
+    (_header_cdr(7, 0, 'watchdogs', b'\0' * 48), 7_000_000_000),           # just another name
+    (_header_cdr(7, 0, 'watchdo', b'\0' * 48), 7_000_000_000),
+    (_header_cdr(0, 100_000_000, ''), 100_000_000),
+    (b'\x00\x01\x00\x00\x0c\x00\x00\x00\x00\xe1\xf5\x05', 12_100_000_000),  # a /clock
+], ids=['command', 'watchdog-stop', 'longer-frame', 'shorter-frame', 'empty-frame', 'clock'])
+def test_step_stamp_reads_the_cdr_stamp_and_skips_watchdog_stops(raw, want):
+    from merlin.sim.lockstep import step_stamp
+    assert step_stamp(raw) == want
+
+
 def test_observers_that_never_reported_are_told_apart():
     from merlin.sim.lockstep import ObserverWindow, step_ns
     w = ObserverWindow(['/monitor', '/scenario_recorder'], step_ns(25, 0.1))

@@ -399,6 +399,68 @@ def test_the_runners_recorder_sees_every_sources_acks_including_those_sent_befor
         rec.destroy_node()
 
 
+def test_the_recorders_progress_skips_a_watchdog_stop_stamped_by_the_wall_clock(
+        ros_node, tmp_path):
+    """
+    A follower's watchdog stop in lockstep carries a wall-clock stamp (about 1.8e9 s).
+
+    It is recorded, but it is no step: the progress the recorder reports to
+    the sim stays at the steps it has.  Taken as a step, it made every other
+    stream look stopped and the recorder report 1.8e9 s; the sim then ran
+    with no observer window and the recorder lost about 60 messages per
+    topic (stress, 2026-12-24).
+    """
+    from geometry_msgs.msg import TwistStamped
+    from merlin.sim.lockstep import OBSERVED_TOPIC, stamp_ns, step_ns, step_stamp, WATCHDOG
+    from merlin.sim.recorder import Recorder
+    from rclpy.serialization import serialize_message
+    from rosgraph_msgs.msg import Clock
+    from std_msgs.msg import Header
+    ts = 0.1
+    ns = f'/rec{os.getpid()}'
+    cmd_topic = f'{ns}/merlin2/cmd_vel'
+    observed = []
+    ros_node.create_subscription(Header, OBSERVED_TOPIC,
+                                 lambda m: observed.append(stamp_ns(m.stamp)), 50)
+    clock_pub = ros_node.create_publisher(Clock, '/clock', 50)
+    cmd_pub = ros_node.create_publisher(TwistStamped, cmd_topic, 50)
+    rec = Recorder([('/clock', 'rosgraph_msgs/msg/Clock', True),
+                    (cmd_topic, 'geometry_msgs/msg/TwistStamped', True)], set(), ts,
+                   tmp_path / 'bag')
+    ros_node.executor_.add_node(rec)
+    try:
+        spin_until(ros_node, lambda: clock_pub.get_subscription_count() >= 1
+                   and cmd_pub.get_subscription_count() >= 1
+                   and rec.count_publishers(OBSERVED_TOPIC) >= 1
+                   and ros_node.count_subscribers(OBSERVED_TOPIC) >= 1)
+        clock, cmd = Clock(), TwistStamped()
+
+        def step(k):
+            clock.clock.sec, clock.clock.nanosec = divmod(step_ns(k, ts), 1_000_000_000)
+            cmd.header.stamp = clock.clock
+            cmd.header.frame_id = 'base_link'
+            clock_pub.publish(clock)
+            cmd_pub.publish(cmd)
+        for k in range(11):
+            step(k)
+        spin_until(ros_node, lambda: observed and observed[-1] == step_ns(10, ts))
+        stop = TwistStamped()
+        stop.header.stamp.sec, stop.header.stamp.nanosec = 1798078242, 230192700
+        stop.header.frame_id = WATCHDOG
+        assert step_stamp(serialize_message(stop)) is None      # the real CDR layout
+        assert step_stamp(serialize_message(cmd)) == step_ns(10, ts)
+        cmd_pub.publish(stop)
+        for k in range(11, 21):
+            step(k)
+        spin_until(ros_node, lambda: rec.counts().get(cmd_topic) == 22
+                   and observed[-1] == step_ns(20, ts))
+        assert max(observed) == step_ns(20, ts), observed
+    finally:
+        ros_node.executor_.remove_node(rec)
+        rec.close()
+        rec.destroy_node()
+
+
 def test_the_runners_clock_watch_gives_the_newest_clock_without_spinning(ros_node):
     """
     Faults fire at the newest ``/clock``, not at the recorder's view of it.

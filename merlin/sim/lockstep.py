@@ -32,6 +32,7 @@ travel in ``builtin_interfaces/Time``, never as floats.
 
 """
 from collections import deque
+import struct
 
 #: Topic suffix of a source's acks: data on ``/merlin2/leader/odom``, acks on
 #: ``/merlin2/leader/odom/lockstep_ack``.
@@ -273,6 +274,32 @@ class AnswerTracker:
 #: step it has processed completely), so that the sim never runs more than a
 #: window of steps ahead of them and no queue between them overflows.
 OBSERVED_TOPIC = '/lockstep/observed'
+
+
+#: A recorded message starts with a stamp (a ``std_msgs/Header`` or, for
+#: ``/clock``, a ``builtin_interfaces/Time``) right after the 4-byte CDR
+#: encapsulation header (little-endian); a header's ``frame_id`` follows it.
+_STAMP = struct.Struct('<iI')
+_WATCHDOG_FRAME = struct.pack('<I', len(WATCHDOG) + 1) + WATCHDOG.encode() + b'\0'
+
+
+def step_stamp(raw):
+    """
+    Return the stamp [ns] of a paced message from its CDR bytes, or ``None`` for a watchdog stop.
+
+    A controller's watchdog stop (``frame_id`` :data:`WATCHDOG`) answers no
+    step, and in lockstep it is stamped by the wall clock (about 1.8e9 s).
+    Taken as a step, that stamp puts the stream so far ahead that an
+    :class:`ObserverProgress` counts every other stream as stopped and
+    reports the watchdog's stamp: the sim then ran with no observer window,
+    and the recorder's readers overflowed (stress, 2026-12-24: about 60
+    messages missing on every recorded topic after three watchdog stops in
+    a starved run).
+    """
+    if raw[12:12 + len(_WATCHDOG_FRAME)] == _WATCHDOG_FRAME:
+        return None
+    sec, nsec = _STAMP.unpack_from(raw, 4)
+    return sec * 1_000_000_000 + nsec
 
 
 class ObserverProgress:

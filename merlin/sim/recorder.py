@@ -9,22 +9,16 @@ once every source has handled the last step's input; without a bag that
 is all it subscribes to.
 """
 import importlib
-import struct
 import time
 
 from geometry_msgs.msg import PointStamped
 from merlin.ros_util import lockstep_qos, stamp_to_sec
-from merlin.sim.lockstep import OBSERVED_TOPIC, ObserverProgress, stamp_ns
+from merlin.sim.lockstep import OBSERVED_TOPIC, ObserverProgress, stamp_ns, step_stamp
 
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Header
-
-#: Every recorded message starts with a stamp (a ``std_msgs/Header`` or, for
-#: ``/clock``, a ``builtin_interfaces/Time``) right after the 4-byte CDR
-#: encapsulation header.
-_STAMP = struct.Struct('<iI')
 
 
 def message_type(name):
@@ -134,8 +128,8 @@ class Recorder(Node):
     def on_raw(self, topic, raw):
         if self.bag is not None:
             self.bag.write(topic, int(self.t * 1e9), raw)
-            sec, nsec = _STAMP.unpack_from(raw, 4)
-            p = self.progress.on_stamp(topic, sec * 1_000_000_000 + nsec)
+            t_ns = step_stamp(raw)              # None: a watchdog stop answers no step
+            p = None if t_ns is None else self.progress.on_stamp(topic, t_ns)
             if p is not None:
                 self.observed.stamp.sec, self.observed.stamp.nanosec = divmod(p, 1_000_000_000)
                 self.observed_pub.publish(self.observed)

@@ -464,8 +464,12 @@ def run_ros(scn, args, out):
         steps = int(round(duration / scn.ts)) + 1
         gapless = not (exited or schedule.fired)      # a fault leaves gaps in the recording
         if record and gapless:
-            spin_while(ex, lambda: any(rec.counts().get(t, 0) < steps
-                                       for t in plug.per_step_topics(scn)), 10.0, alive)
+            def short():
+                return {t: rec.counts().get(t, 0) for t in plug.per_step_topics(scn)
+                        if rec.counts().get(t, 0) < steps}
+            if spin_while(ex, short, 10.0, alive):
+                log(args.quiet, f'[scenario] the recording misses messages: {short()} of '
+                    f'{steps} per topic (summary: recorded)')
         # and every lockstep source has handled the last step's input (it then acks
         # the step after it): no controller waits for that input, so a source
         # stopped earlier would log final counts that miss it (docs/lockstep.md)
