@@ -471,7 +471,8 @@ def test_watchdog_stops_the_emulated_robot(ros, procs, transport):
     assert d['link'] == 'up'
     assert d['robot_link_loss'] == 'False'          # stopped by the watchdog, not link loss
     refused = {k: v for k, v in d.items() if k.startswith('rejected_') and v}
-    assert d['frames_rejected'] == 0 and d['handler_errors'] == 0, (refused, d['handler_errors'])
+    assert d['rejected_bad_crc'] == 0 and d['frames_rejected'] == 0 and \
+        d['handler_errors'] == 0, (refused, d['handler_errors'])
     emu_d = ros.status(f'{ns}/robot_emulator')
     assert emu_d['link'] == 'up' and emu_d['link_losses'] == 0
     assert emu_d['commands'] >= 1 and emu_d['frames_rejected'] == 0
