@@ -5,8 +5,10 @@ The runner's DDS teardown is bounded, and a Ctrl-C exits with 130 whatever it su
 
 Fast DDS 2.14 can deadlock while deleting a writer, with the GIL held.  A
 teardown that blocks the same way (a C call under the GIL) must end the
-process with exit code 1 and a ``Timeout`` stack on stderr, after the
-results already printed are out; a teardown that finishes changes nothing.
+process within the bound, with a ``Timeout`` stack on stderr, after the
+results already printed are out, and with the run's own exit code (a C
+timer, ``merlin.sim.exit_timer.ExitTimer``); where no such timer can be
+armed, with exit code 1.  A teardown that finishes changes nothing.
 
 ``merlin.sim.runner.guarded``: rclpy's SIGINT handler shuts the context down
 from another thread, so the rclpy call the runner is in can fail with an
@@ -14,36 +16,64 @@ error of its own before Python raises ``KeyboardInterrupt`` (CI: a Ctrl-C of
 ``merlin scenario --hosts`` exited 1 with pybind11's ``Unable to convert call
 argument '0' to Python object``).  That error must still count as the Ctrl-C.
 """
+import re
 import subprocess
 import sys
 
 import pytest
 
 SCRIPT = """
-import ctypes, sys
-from merlin.sim import runner
+import ctypes, sys, time
+from merlin.sim import exit_timer, runner
 runner.TEARDOWN_TIMEOUT = 1.0
+if {no_timer}:
+    def refuse(self):
+        raise OSError('no POSIX timers here')
+    exit_timer.ExitTimer.arm = refuse
 print('RESULT', flush=False)                 # printed, not yet flushed
 runner.DDS_TEARDOWN.append({teardown})
-runner.teardown_dds()
-print('after teardown')
+t0 = time.monotonic()
+runner.teardown_dds({code})
+print('after teardown', round(time.monotonic() - t0))
 """
+HANG = 'lambda: ctypes.PyDLL(None).sleep(120)'   # libc sleep through PyDLL keeps the GIL
 
 
-@pytest.mark.parametrize('teardown, code, stdout', [
-    ('lambda: None', 0, 'RESULT\nafter teardown\n'),
-    # libc sleep through PyDLL keeps the GIL: no Python thread could time it out
-    ('lambda: ctypes.PyDLL(None).sleep(120)', 1, 'RESULT\n'),
-], ids=['finishes', 'hangs-with-the-gil'])
-def test_a_hung_teardown_ends_the_process_after_the_results_are_out(teardown, code, stdout):
-    r = subprocess.run([sys.executable, '-c', SCRIPT.format(teardown=teardown)],
+@pytest.mark.parametrize('teardown, code, no_timer, exit_code, stdout', [
+    ('lambda: None', 0, False, 0, 'RESULT\nafter teardown 0\n'),
+    ('lambda: None', 3, False, 0, 'RESULT\nafter teardown 0\n'),
+    # no Python thread could time these out
+    (HANG, 0, False, 0, 'RESULT\n'),
+    (HANG, 3, False, 3, 'RESULT\n'),
+    (HANG, 0, True, 1, 'RESULT\n'),
+], ids=['finishes', 'finishes-after-a-failed-run', 'hangs-with-the-gil',
+        'hangs-after-a-failed-run', 'hangs-without-posix-timers'])
+def test_a_hung_teardown_ends_the_process_after_the_results_are_out(
+        teardown, code, no_timer, exit_code, stdout):
+    # the subprocess timeout (60 s) is below the hang (120 s): the bound must end it
+    r = subprocess.run([sys.executable, '-c', SCRIPT.format(teardown=teardown, code=code,
+                                                            no_timer=no_timer)],
                        capture_output=True, text=True, timeout=60)
-    assert r.returncode == code, r.stderr
+    assert r.returncode == exit_code, r.stderr
     assert r.stdout == stdout
-    if code:
+    if teardown == HANG:
         assert r.stderr.startswith('Timeout (0:00:01)!') and 'teardown_dds' in r.stderr, r.stderr
     else:
         assert r.stderr == ''
+
+
+@pytest.mark.parametrize('seconds, code, error', [
+    (1e-3, 0, None), (0.0, 0, 'seconds = 0.0 must be > 0'),
+    (1.0, 255, None), (1.0, 256, 'code = 256 must lie in [0, 255]'),
+    (1.0, 0, None), (1.0, -1, 'code = -1 must lie in [0, 255]'),
+])
+def test_the_exit_timer_checks_its_deadline_and_code(seconds, code, error):
+    from merlin.sim.exit_timer import ExitTimer
+    if error is None:
+        ExitTimer(seconds, code).arm().cancel()        # armed and deleted: the test goes on
+    else:
+        with pytest.raises(ValueError, match=re.escape(error)):
+            ExitTimer(seconds, code)
 
 
 INTERRUPT = """

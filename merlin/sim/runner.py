@@ -33,6 +33,7 @@ import time
 
 from merlin.sim import faults as F
 from merlin.sim import scenario as S
+from merlin.sim.exit_timer import ExitTimer
 from merlin.sim.lockstep import step_ns
 
 
@@ -594,22 +595,30 @@ TEARDOWN_TIMEOUT = 10.0
 DDS_TEARDOWN = []
 
 
-def teardown_dds():
+def teardown_dds(code=0):
     """
     Destroy the runner's node and shut rclpy down, bounded by ``TEARDOWN_TIMEOUT``.
 
     Fast DDS 2.14 can deadlock while it deletes a DataWriter: the deleting
     thread holds the GIL and waits for the event thread, which waits for a
-    lock the deleting thread holds (seen once, on an overloaded machine, with
-    gdb).  No Python thread can time that out, so :mod:`faulthandler`'s
-    watchdog does: after ``TEARDOWN_TIMEOUT`` it prints ``Timeout`` and the
-    stacks (through this function) on stderr and ends the process with exit
-    code 1.  :func:`main` calls this after the summary is printed and written,
-    so a hang loses no result.
+    lock the deleting thread holds (seen once with gdb, and once in a stress
+    run of the DDS tests).  No Python thread can time that out, so two C threads
+    do: after ``TEARDOWN_TIMEOUT`` :mod:`faulthandler`'s watchdog prints
+    ``Timeout`` and the stacks (through this function) on stderr, and half a
+    second later an :class:`merlin.sim.exit_timer.ExitTimer` ends the process
+    with ``code``, the run's own exit code.  :func:`main` calls this after the
+    summary is printed and written, so a hang loses no result and does not
+    turn a run that passed into a failure; the runner's shared-memory
+    segment is then left behind (``fastdds shm clean`` removes it).  Where the
+    C library has no POSIX timers the watchdog ends the process with 1.
     """
     sys.stdout.flush()
     sys.stderr.flush()
-    faulthandler.dump_traceback_later(TEARDOWN_TIMEOUT, exit=True)
+    try:
+        timer = ExitTimer(TEARDOWN_TIMEOUT + 0.5, code if 0 <= code <= 255 else 1).arm()
+    except OSError:
+        timer = None
+    faulthandler.dump_traceback_later(TEARDOWN_TIMEOUT, exit=timer is None)
     try:
         while DDS_TEARDOWN:
             DDS_TEARDOWN.pop()()
@@ -617,6 +626,8 @@ def teardown_dds():
             sys.modules['rclpy'].try_shutdown()
     finally:
         faulthandler.cancel_dump_traceback_later()
+        if timer is not None:
+            timer.cancel()
 
 
 def guarded(prog, fn, *args):
@@ -661,10 +672,15 @@ def guarded(prog, fn, *args):
 
 
 def main(args=None):
+    code = 1                     # an exception's; a hung teardown then ends with it
     try:
-        return _main(args)
+        code = _main(args)
+        return code
+    except SystemExit as exc:
+        code = exc.code if isinstance(exc.code, int) else 1
+        raise
     finally:
-        teardown_dds()
+        teardown_dds(code or 0)
 
 
 def _main(args=None):
