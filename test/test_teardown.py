@@ -115,3 +115,19 @@ def test_an_rclpy_error_after_a_ctrl_c_exits_as_interrupted(kill, code, says):
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == code, r.stderr
     assert r.stderr.startswith(says), r.stderr
+
+
+@pytest.mark.parametrize('argv, code', [
+    (['--list'], 0),
+    (['no_such_scenario'], 2),
+    (['--no-such-option'], 2),                 # argparse: SystemExit(2)
+], ids=['listed', 'refused', 'bad-option'])
+def test_the_runner_hands_its_exit_code_to_the_teardown(monkeypatch, capsys, argv, code):
+    from merlin.sim import runner
+    seen = []
+    monkeypatch.setattr(runner, 'teardown_dds', seen.append)
+    try:
+        got = runner.main(['merlin scenario'] + argv)
+    except SystemExit as exc:
+        got = exc.code
+    assert (got, seen) == (code, [code])

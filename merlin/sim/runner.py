@@ -677,7 +677,7 @@ def main(args=None):
         code = _main(args)
         return code
     except SystemExit as exc:
-        code = exc.code if isinstance(exc.code, int) else 1
+        code = 0 if exc.code is None else exc.code if isinstance(exc.code, int) else 1
         raise
     finally:
         teardown_dds(code or 0)
