@@ -22,10 +22,14 @@ def test_two_buffers_in_one_process_delay_and_keep_stamps(node_process, ros_node
                  '-p', 'loss:=0.5', '-p', 'seed:=3')
     n = ros_node
     got = {'/b1/leader/odom': [], '/b2/leader/odom': [], '/lossy/out': []}
+    # arrival is DDS's reception time, not when this process gets to the callback:
+    # one spin_once runs one callback, so on a loaded machine a backlog here would
+    # add to every later hold (a stress run: 0.51 s growing to 1.02 s for 0.3 s)
     for topic, box in got.items():
         n.create_subscription(Odometry, topic,
-                              lambda m, box=box: box.append((time.time(),
-                                                             stamp_to_sec(m.header.stamp))), 50)
+                              lambda m, info, box=box: box.append((
+                                  info['received_timestamp'] * 1e-9,      # [s] wall, epoch
+                                  stamp_to_sec(m.header.stamp))), 50)
     diags = {}
     n.create_subscription(DiagnosticArray, '/diagnostics', lambda m: diags.update(
         {s.name: diag_values(s) for s in m.status}), 50)
