@@ -70,7 +70,9 @@ def test_a_hung_teardown_ends_the_process_after_the_results_are_out(
 def test_the_exit_timer_checks_its_deadline_and_code(seconds, code, error):
     from merlin.sim.exit_timer import ExitTimer
     if error is None:
-        ExitTimer(seconds, code).arm().cancel()        # armed and deleted: the test goes on
+        assert (ExitTimer(seconds, code).seconds, ExitTimer(seconds, code).code) == (seconds, code)
+        # armed, then deleted long before its deadline: this process goes on
+        ExitTimer(600.0, code).arm().cancel()
     else:
         with pytest.raises(ValueError, match=re.escape(error)):
             ExitTimer(seconds, code)
