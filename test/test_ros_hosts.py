@@ -182,11 +182,17 @@ def test_a_robots_link_down_for_3_s_stops_only_that_robot_and_it_recovers(tmp_pa
     """
     merlin5's host link goes down (veth down) for 3 s in a real-time V formation.
 
-    Its car stops (the sim at the station gets no command: ``cmd_timeout``)
-    and its follower stops (no odometry reaches it: ``own_timeout``); the
-    other robots carry on, their reports arriving throughout, all ``ok``;
+    Its car stops (the sim at the station gets no command: ``cmd_timeout``);
+    the other robots carry on, their reports arriving throughout, all ``ok``;
     after the link returns merlin5 re-converges (within 5 cm and 0.05 rad to
     the end of the run).
+
+    merlin5's follower runs on ``/clock`` from the station, which the outage
+    cuts too: its clock stands still and it cannot time out in the outage.
+    When the link returns, the clock and the held odometry come back
+    together; the follower says ``own odometry silent`` (and that watchdog
+    stop reaches the sim) only if its clock's jump comes first, which varies
+    from run to run.  Either way the car makes one stop and recovers.
     """
     from merlin_formation import scenario as FS
     from merlin_formation.faults import after_settling, formation_errors, reconvergence
@@ -200,14 +206,16 @@ def test_a_robots_link_down_for_3_s_stops_only_that_robot_and_it_recovers(tmp_pa
     assert [f['kind'] for f in got['faults']] == ['link_down', 'link_up'], got['faults']
     t_down, t_up = got['faults'][0]['t'], got['faults'][1]['t']
     sim_log = (run.out / 'logs' / 'sim.log').read_text()
-    # one stop, in the outage: the follower's watchdog stop, which reaches the sim once
-    # the link is back, zeroes the speeds but is no fresh command (no second stop)
+    # one stop, in the outage; a watchdog stop of the follower (if its clock's jump came
+    # before the held odometry) reaches the sim once the link is back: it zeroes the
+    # speeds but is no fresh command (no second stop)
     stale = re.findall(r'\[sim\]: (\w+): command stale .* at t = ([\d.]+) s', sim_log)
     assert [r for r, _ in stale] == ['merlin5'], run.explain(f'stale commands of {stale}')
     assert t_down < float(stale[0][1]) < t_up, (stale, t_down, t_up)
     sim_counts = dict(re.findall(r'(\w+)=(\d+)', sim_log.split('counts: ')[-1]))
-    assert int(sim_counts['watchdog_commands']) >= 1, sim_counts
-    assert 'own odometry silent' in (run.out / 'logs' / 'merlin5_follower.log').read_text()
+    silent = (run.out / 'logs' / 'merlin5_follower.log').read_text().count(
+        'own odometry silent')
+    assert silent <= 1 and int(sim_counts['watchdog_commands']) == silent, (silent, sim_counts)
     for f in others:
         assert 'silent' not in (run.out / 'logs' / f'{f}_follower.log').read_text(), f
     bag = run.out / 'bag'
