@@ -351,8 +351,8 @@ class FollowerNode(Node):
         cfg = self.follower.cfg
         if cmd.status != self.last_status:
             if cmd.status == 'ok':
-                if self.last_status is not None:
-                    self.get_logger().info(f'tracking resumed (delay {cmd.delay:.2f} s)')
+                how = 'resumed' if self.last_status is not None else 'from the first step'
+                self.get_logger().info(f'tracking {how} (delay {cmd.delay:.2f} s)')
             elif cmd.status == 'stale':
                 self.get_logger().warning(
                     f'{"newest camera frame" if self.relative else "leader data"} '

@@ -58,9 +58,17 @@ def test_a_follower_killed_and_restarted_rebuilds_its_history_and_re_converges(t
     SIGKILL at t = 6 s, restart at t = 8 s; 35 s at 1x real time.
 
     The car stops (the sim's cmd_timeout) while its follower is dead; the
-    new process starts with no history, says it has no leader data or no
-    own state at the leader's stamp yet, then tracks again; its true errors
-    end within 5 cm and 0.05 rad and stay there.
+    new process starts with no history; its true errors end within 5 cm and
+    0.05 rad and stay there.
+
+    Its first step: when its first own odometry comes before leader data
+    that old, it says it has no leader data or no own state at the leader's
+    stamp yet, then ``tracking resumed``.  On a loaded machine the new
+    process can start spinning with a backlog on both readers and take the
+    leader's first: then leader data at least as new as its first own state
+    is there, the newest own state serves (``max_extrapolation``) and it says
+    ``tracking from the first step`` (stress, pass 4 on 87d1d8c: leader data
+    stamped 9.0 s taken before own odometry stamped 8.9 s).
     """
     from merlin_formation import faults as FF
     from merlin_formation import scenario as S
@@ -76,10 +84,12 @@ def test_a_follower_killed_and_restarted_rebuilds_its_history_and_re_converges(t
     logs = run.out / 'logs'
     assert 'counts:' not in (logs / 'merlin2_follower.1.log').read_text()      # killed
     new = (logs / 'merlin2_follower.log').read_text()
-    # before its history covers the (delayed) leader stamps it cannot compute (3.19)
+    # before its history covers the (delayed) leader stamps it cannot compute (3.19): it
+    # stops first, or (a start-up backlog, see above) tracks from its first step
     first = min(new.find(f'stopped: {why}') % (len(new) + 1)
                 for why in ('no leader data yet', 'own state at the leader stamp not stored'))
-    assert first < new.find('tracking resumed'), log_tails(run.out)
+    at_once = new.find('tracking from the first step') % (len(new) + 1)
+    assert (first < new.find('tracking resumed')) != (at_once < first), log_tails(run.out)
     assert 'merlin2: command stale' in (logs / 'sim.log').read_text()
     scn = S.load('one_follower')
     errors = FF.formation_errors(run.out / 'bag', scn)['merlin2']
