@@ -392,12 +392,18 @@ def test_live_graph_is_exactly_what_the_policy_grants(name, tmp_path, monkeypatc
         want[mine]['request'] = set()           # it calls nothing now (see below)
         # every node has finished building itself once the lockstep clock advanced (the sim
         # steps only when every controller answered, every source acked, every observer
-        # reported); then the graph must show each node's endpoints completely
-        live, diff = wait_for_graph(ex, me, want, procs,
-                                    lambda: bool(clock) and max(clock) >= 2 * scn.ts - 1e-9)
+        # reported); then the graph must show each node's endpoints completely.  The sim does
+        # not wait for the probe: a fast run (visual_tracking, 700 steps in 2.3 s) can end
+        # before the probe's /clock reader matches (stress on ab02622, pass 2), and then the
+        # sim's log says it reached its duration, which in lockstep took every node's answers
+        sim_log = procs.out / 'logs' / 'sim.log'
+
+        def advanced():
+            return (bool(clock) and max(clock) >= 2 * scn.ts - 1e-9) or \
+                'reached after' in sim_log.read_text(errors='replace')
+        live, diff = wait_for_graph(ex, me, want, procs, advanced)
         assert not procs.dead(), f'node processes exited: {procs.dead()}'
-        assert clock and max(clock) >= 2 * scn.ts - 1e-9, \
-            f'the lockstep clock did not advance within 50 s (newest {clock[-1:]})'
+        assert advanced(), f'the lockstep clock did not advance within 50 s (newest {clock[-1:]})'
         assert not diff, '\n'.join(diff)
         # no node on the graph without a profile (but the probe)
         on_graph = {ns.rstrip('/') + '/' + n for n, ns in me.get_node_names_and_namespaces()}
