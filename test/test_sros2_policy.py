@@ -396,11 +396,10 @@ def test_live_graph_is_exactly_what_the_policy_grants(name, tmp_path, monkeypatc
         # not wait for the probe: a fast run (visual_tracking, 700 steps in 2.3 s) can end
         # before the probe's /clock reader matches (stress on ab02622, pass 2), and then the
         # sim's log says it reached its duration, which in lockstep took every node's answers
-        sim_log = procs.out / 'logs' / 'sim.log'
 
         def advanced():
             return (bool(clock) and max(clock) >= 2 * scn.ts - 1e-9) or \
-                'reached after' in sim_log.read_text(errors='replace')
+                'reached after' in procs.tail('sim')
         live, diff = wait_for_graph(ex, me, want, procs, advanced)
         assert not procs.dead(), f'node processes exited: {procs.dead()}'
         assert advanced(), f'the lockstep clock did not advance within 50 s (newest {clock[-1:]})'
