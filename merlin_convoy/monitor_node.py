@@ -61,11 +61,13 @@ class ConvoyMonitorNode(Node):
         self.target = {}                          # k -> (cx, cy)
         self.radius = {}                          # k -> r
         self.watchdog_commands = 0
-        # lockstep: the agents' and the target's outputs are transient local, so this node,
-        # which starts with the sim, gets the first steps too
+        # lockstep: the sim's, the agents' and the target's outputs are transient local, so
+        # this node, which starts with the sim and whose readers can match after the first
+        # steps, gets those steps too (docs/lockstep.md, invariant 5)
         qos = lockstep_qos() if values['lockstep'] else 50
         for r in robots:
-            self.create_subscription(Odometry, f'/{r}/odom', lambda m, r=r: self.on_odom(r, m), 50)
+            self.create_subscription(Odometry, f'/{r}/odom', lambda m, r=r: self.on_odom(r, m),
+                                     qos)
             self.create_subscription(TwistStamped, f'/{r}/cmd_vel',
                                      lambda m, r=r: self.on_cmd(r, m), qos)
             self.create_subscription(DiagnosticArray, f'/{r}/convoy',
@@ -121,17 +123,28 @@ class ConvoyMonitorNode(Node):
         newest = max(self.cmd[r], default=-1)
         return newest < last - int(round(2.0 / self.ts))
 
+    def missing_at(self, k, dead=()):
+        """Return the streams that hold no message of step ``k`` (dead agents' commands aside)."""
+        out = [topic for topic, got in (('/target/odom', self.target),
+                                        ('/target/radius', self.radius)) if k not in got]
+        for r in self.robots:
+            out += [f'/{r}/odom'] if k not in self.odom[r] else []
+            out += [f'/{r}/cmd_vel'] if k not in self.cmd[r] and r not in dead else []
+        return out
+
+    def dead(self):
+        """Agents silent for 2 s before the newest odometry: their missing commands are stops."""
+        last = max((max(o, default=-1) for o in self.odom.values()), default=-1)
+        return {r for r in self.robots if self.silent(r, last)}
+
     def steps(self):
         """
         Return the number of complete steps from 0 on (every stream holds them).
 
         A dead agent's missing commands count as stops (what its car does).
         """
-        k = 0
-        last = max((max(o, default=-1) for o in self.odom.values()), default=-1)
-        dead = {r for r in self.robots if self.silent(r, last)}
-        while k in self.target and k in self.radius and all(
-                k in self.odom[r] and (k in self.cmd[r] or r in dead) for r in self.robots):
+        k, dead = 0, self.dead()
+        while not self.missing_at(k, dead):
             k += 1
         return k
 
@@ -156,7 +169,10 @@ class ConvoyMonitorNode(Node):
         from merlin_convoy.sim import applied, result_of
         K = self.steps()
         if K < 2:
-            return {'error': 'fewer than 2 complete steps recorded', 'steps': K}
+            missing = self.missing_at(K, self.dead())
+            return {'error': f'fewer than 2 complete steps recorded: step {K} '
+                             f'(t = {step_time(K, self.ts):.3f} s) is missing on {missing}',
+                    'steps': K, 'missing': missing}
         N = len(self.robots)
         X, Y, TH, V, B, OM = (np.empty((K, N)) for _ in range(6))
         for i, r in enumerate(self.robots):

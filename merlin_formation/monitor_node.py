@@ -69,11 +69,13 @@ class MonitorNode(Node):
         for lead, f in self.links:
             self.followers_of.setdefault(lead, []).append(f)
         self.raw_view = {}                                          # parsed when needed
-        for r in values['robots']:
-            self.create_subscription(Odometry, f'/{r}/odom', lambda m, r=r: self.on_odom(r, m), 50)
-        # lockstep: the followers' reports are transient local, so that this node, whose
-        # readers may match after the first steps, gets every step (as the convoy monitor)
+        # lockstep: the sim's odometry and the followers' reports are transient local, so that
+        # this node, whose readers may match after the first steps, gets every step (as the
+        # convoy monitor; docs/lockstep.md, invariant 5)
         qos = lockstep_qos() if values['lockstep'] else 50
+        for r in values['robots']:
+            self.create_subscription(Odometry, f'/{r}/odom', lambda m, r=r: self.on_odom(r, m),
+                                     qos)
         for _, f in self.links:
             self.create_subscription(DiagnosticArray, f'/{f}/formation',
                                      lambda m, f=f: self.on_formation(f, m), qos)

@@ -529,3 +529,39 @@ def test_a_monitor_whose_reader_matches_late_gets_every_lockstep_report(node_pro
                                  lambda m: late.append(round(_stamp(m), 6)), lockstep_qos())
     spin_until(ros_node, lambda: len(late) >= 10)
     assert late == [round(k * ts, 6) for k in range(10)]
+
+
+def test_a_monitor_whose_reader_matches_late_gets_every_lockstep_odometry(
+        node_process, ros_node):
+    """
+    In lockstep the sim's odometry is transient local, for the monitors (observers).
+
+    The sim starts once its writers count the expected readers, but discovery can be
+    one-sided: a monitor's reader can match the sim's writer only after the first steps.
+    It must still get step 0, or the convoy monitor counts no complete step at all (stress,
+    2026-12-24: ``fewer than 2 complete steps recorded``, with every step run) and the
+    formation monitor's series starts late.  The sim resends step 0 only to the
+    controllers that have not answered it.
+    """
+    from geometry_msgs.msg import TwistStamped
+    from nav_msgs.msg import Odometry
+
+    from merlin.ros_util import fill_cmd, lockstep_qos
+    ts, steps = 0.1, 10
+    node_process('sim', '--ros-args', '-p', 'robots:=[lt1]', '-p', 'lockstep:=true',
+                 '-p', 'rate:=0.0', '-p', f'ts:={ts}', '-p', 'publish_clock:=false')
+    cmd = ros_node.create_publisher(TwistStamped, '/lt1/cmd_vel', 50)
+    seen = []
+
+    def answer(m):                     # the controller: answers steps 0..steps-1, then stops
+        seen.append(round(_stamp(m), 6))
+        if _stamp(m) < (steps - 0.5) * ts:
+            cmd.publish(fill_cmd(TwistStamped(), _stamp(m), 0.1, 0.0))
+    ros_node.create_subscription(Odometry, '/lt1/odom', answer, 50)
+    spin_until(ros_node, lambda: round(steps * ts, 6) in seen)     # step `steps` is out
+    late = []
+    ros_node.create_subscription(Odometry, '/lt1/odom',
+                                 lambda m: late.append(round(_stamp(m), 6)), lockstep_qos())
+    spin_until(ros_node, lambda: round(steps * ts, 6) in late)
+    assert sorted(set(late)) == [round(k * ts, 6) for k in range(steps + 1)], late
+    assert late[0] == 0.0 and late == sorted(late), late

@@ -26,9 +26,9 @@ import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import TwistStamped
-from merlin.ros_util import (declare, declare_table, diag_array, diag_status, node_options,
-                             NodeExit, refuse_live_changes, run, sec_to_stamp, stamp_to_sec,
-                             StartupError, state_to_odom)
+from merlin.ros_util import (declare, declare_table, diag_array, diag_status, lockstep_qos,
+                             node_options, NodeExit, refuse_live_changes, run, sec_to_stamp,
+                             stamp_to_sec, StartupError, state_to_odom)
 from merlin.sim import params as P
 from merlin.sim.lockstep import (AnswerTracker, OBSERVED_TOPIC, ObserverWindow, stamp_ns, step_ns,
                                  WATCHDOG)
@@ -93,8 +93,12 @@ class SimNode(Node):
             self.robots.append(Robot(name, [float(c) for c in pose]))
         self.by_name = {r.name: r for r in self.robots}
         qos = QoSProfile(depth=50)
+        # lockstep: transient local, so that an observer (monitor) whose reader matches after
+        # the first steps still gets each of them; the controllers' readers are volatile and
+        # get the resends of step 0 (docs/lockstep.md, invariants 4 and 5)
+        odom_qos = lockstep_qos() if self.lockstep else qos
         for r in self.robots:
-            r.pub = self.create_publisher(Odometry, f'/{r.name}/odom', qos)
+            r.pub = self.create_publisher(Odometry, f'/{r.name}/odom', odom_qos)
             r.sub = self.create_subscription(TwistStamped, f'/{r.name}/cmd_vel',
                                              lambda m, r=r: self.on_cmd(r, m), qos)
         self.clock_pub = (self.create_publisher(Clock, '/clock', 10)
