@@ -65,6 +65,14 @@ def pump(node, seconds):
         node.executor_.spin_once(timeout_sec=left)
 
 
+def answered_within(node, cond, seconds):
+    """Spin ``node`` until ``cond()`` or ``seconds`` pass; return ``cond()`` (no failure)."""
+    end = time.monotonic() + seconds
+    while not cond() and time.monotonic() < end:
+        node.executor_.spin_once(timeout_sec=0.02)
+    return bool(cond())
+
+
 def counted_per_report(reports, key, pred):
     """
     Check that ``key`` grows by one exactly in the reports where ``pred(values)`` holds.
@@ -95,11 +103,14 @@ class Rig:
         self.node, self.ns = node, ns
         self.stamps = Stamps() if stamps is None else stamps     # shared by rigs fed together
         self.cmds, self.reports, self.diagnostics = [], [], []
+        self.report_stamps = []         # [s], one per report
         node.create_subscription(TwistStamped, f'{ns}/cmd_vel', self.cmds.append, 500)
-        node.create_subscription(
-            DiagnosticArray, f'{ns}/formation',
-            lambda m: self.reports.append((m.status[0].level, m.status[0].message,
-                                           diag_values(m.status[0]))), 500)
+
+        def on_report(m):
+            self.report_stamps.append(_stamp(m))
+            self.reports.append((m.status[0].level, m.status[0].message,
+                                 diag_values(m.status[0])))
+        node.create_subscription(DiagnosticArray, f'{ns}/formation', on_report, 500)
         node.create_subscription(
             DiagnosticArray, '/diagnostics',
             lambda m: self.diagnostics.extend(
@@ -107,6 +118,7 @@ class Rig:
         self.own = node.create_publisher(Odometry, f'{ns}/odom', 500)
         self.lead = node.create_publisher(Odometry, f'{ns}/leader/odom', 500)
         self.n_own = self.n_lead = 0
+        self.cmds_lost = 0              # commands sent before this test's reader matched
         self.valid_lead = set()         # stamps [us] of the valid leader messages
 
     def matched(self):
@@ -114,6 +126,42 @@ class Rig:
         return (self.own.get_subscription_count() and self.lead.get_subscription_count()
                 and n.count_publishers(f'{self.ns}/cmd_vel')
                 and n.count_publishers(f'{self.ns}/formation'))
+
+    def prime(self, offset=0.0, timeout=20.0):
+        """
+        Send valid own odometry every PERIOD until the follower reports one; count from it.
+
+        :meth:`matched` sees this test's writers match the follower's readers, and the
+        follower's writers in the graph, but discovery can be one-sided: the follower's own
+        reader can match this test's writer, and this test's readers the follower's writers,
+        only after the first messages went out, and those are lost (stress, 2026-12-24: the
+        clock skew test's one own message was never reported in 20 s).  The report and the
+        command of the ``i``-th message sent prove that all three matched: reliable delivery
+        loses nothing after it.  That report counts what the follower received (a suffix of
+        messages ``0..i``), so ``n_own`` then counts only what it got, and ``cmds_lost`` the
+        commands it sent before this test's command reader matched.  ``offset`` is the
+        follower's ``stamp_offset`` [s]: its reports are stamped by its skewed clock.
+        """
+        sent = []                       # own stamps [s]; 1 ms apart at least (Stamps)
+
+        def of(stamps, t):              # the index of stamp t [s] in stamps, or None
+            return next((j for j, u in enumerate(stamps) if abs(u - t) < 2e-6), None)
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            sent.append(self.stamps())
+            self.pub_own(_own(sent[-1]))
+            pump(self.node, PERIOD)
+            commanded = [_stamp(c) for c in self.cmds]
+            for i, t in enumerate(sent):
+                j = of(self.report_stamps, t + offset)
+                if j is not None and of(commanded, t) is not None:
+                    got = int(self.reports[j][2]['own_received'])
+                    self.n_own -= i + 1 - got
+                    self.cmds_lost = got - sum(of(commanded, u) is not None
+                                               for u in sent[:i + 1])
+                    return
+        raise AssertionError(f'no report and command answered any of {len(sent)} own '
+                             f'messages in {timeout} s')
 
     def pub_own(self, msg):
         self.own.publish(msg)
@@ -173,6 +221,7 @@ def test_bad_data_is_rejected_counted_and_never_reaches_cmd_vel(node_process, ro
     proc = node_process('follower', *follower_args(ns, '-p', 'future_tolerance:=0.5'))
     rig = Rig(ros_node, ns)
     spin_until(ros_node, rig.matched)
+    rig.prime()
     drive(rig, 1.0)                                     # a valid start: tracking
     assert rig.reports and rig.reports[-1][2]['status'] == 'ok'
     injected = {'leader_nonfinite': 0, 'leader_future': 0, 'leader_dropped_old': 0,
@@ -239,7 +288,7 @@ def test_bad_data_is_rejected_counted_and_never_reaches_cmd_vel(node_process, ro
     assert not bad_own & {round(_stamp(c), 6) for c in rig.cmds}
     rejected_own = injected['own_nonfinite'] + injected['own_future'] + \
         injected['own_dropped_old']
-    spin_until(ros_node, lambda: len(rig.cmds) == rig.n_own - rejected_own)
+    spin_until(ros_node, lambda: len(rig.cmds) == rig.n_own - rejected_own - rig.cmds_lost)
     used = [r[2]['leader_stamp'] for r in rig.reports if r[2]['status'] == 'ok']
     assert len(used) > 40 and all(round(s, 6) in rig.valid_lead for s in used)
     assert all(math.isfinite(r[2]['rho']) for r in rig.reports if r[2]['status'] == 'ok')
@@ -253,6 +302,7 @@ def test_delay_spike_beyond_delay_max_is_counted_and_the_guarantee_is_said_not_t
     proc = node_process('follower', *follower_args(ns))
     rig = Rig(ros_node, ns)
     spin_until(ros_node, rig.matched)
+    rig.prime()
     drive(rig, 1.0, lag=0.3)
     assert rig.last()['stability_guarantee'] == 'holds'
     drive(rig, 1.5, lag=1.1)                # > delay_max 0.8 s, < leader_timeout 1.5 s
@@ -290,10 +340,8 @@ def test_clock_skew_of_plus_and_minus_0_3_s(node_process, ros_node):
     stamps = Stamps()
     p, m = Rig(ros_node, '/skewp', stamps), Rig(ros_node, '/skewn', stamps)
     spin_until(ros_node, lambda: p.matched() and m.matched())
-    t = stamps()
-    for rig in (p, m):
-        rig.pub_own(_own(t))
-    spin_until(ros_node, lambda: p.last().get('own_received') == m.last().get('own_received') == 1)
+    p.prime(offset=0.3)                 # own odometry first, till the follower reports it
+    m.prime(offset=-0.3)
     end = time.monotonic() + 2.0
     while time.monotonic() < end:
         t = stamps()
@@ -487,11 +535,16 @@ def test_convoy_agent_counts_the_own_odometry_steps_it_never_got(node_process, r
         radius = Vector3Stamped()
         sec_to_stamp(t, radius.header.stamp)
         radius.vector.x = 2.5
-        pubs['target'].publish(_odom(t, 0.0, 0.0, 0.0, 0.0))
-        pubs['radius'].publish(radius)
-        pubs['own'].publish(_odom(t, 2.5, 0.0, math.pi / 2, 0.0))
         sent.append(t)
-        spin_until(n, lambda: cmds and abs(_stamp(cmds[-1]) - t) < 1e-6)
+        # resent each second until answered: the agent's readers can match this test's
+        # writers only after the first messages went out (one-sided discovery)
+        for _ in range(20):
+            pubs['target'].publish(_odom(t, 0.0, 0.0, 0.0, 0.0))
+            pubs['radius'].publish(radius)
+            pubs['own'].publish(_odom(t, 2.5, 0.0, math.pi / 2, 0.0))
+            if answered_within(n, lambda: cmds and abs(_stamp(cmds[-1]) - t) < 1e-6, 1.0):
+                break
+        assert cmds and abs(_stamp(cmds[-1]) - t) < 1e-6, f'step {k} not answered in 20 s'
         pump(n, 0.01)
     spin_until(n, lambda: reports and abs(reports[-1][0] - sent[-1]) < 1e-6)
     answered = sorted({round(_stamp(c), 6) for c in cmds if c.header.frame_id != 'watchdog'})
@@ -521,14 +574,22 @@ def test_a_monitor_whose_reader_matches_late_gets_every_lockstep_report(node_pro
     spin_until(ros_node, rig.matched)
     ts = 0.1
     for k in range(10):                          # steps 0..9, each answered before the next
-        rig.pub_lead(_lead(k * ts))
-        rig.pub_own(_own(k * ts))
-        spin_until(ros_node, lambda k=k: any(abs(_stamp(c) - k * ts) < 1e-9 for c in answers))
+        def answered(k=k):
+            return any(abs(_stamp(c) - k * ts) < 1e-9 for c in answers)
+        # resent each second until answered, as the sim resends step 0: the follower's
+        # readers can match this test's writers only after the first messages went out
+        for _ in range(20):
+            rig.pub_lead(_lead(k * ts))
+            rig.pub_own(_own(k * ts))
+            if answered_within(ros_node, answered, 1.0):
+                break
+        assert answered(), f'step {k} not answered in 20 s'
     late = []
     ros_node.create_subscription(DiagnosticArray, f'{ns}/formation',
                                  lambda m: late.append(round(_stamp(m), 6)), lockstep_qos())
-    spin_until(ros_node, lambda: len(late) >= 10)
-    assert late == [round(k * ts, 6) for k in range(10)]
+    spin_until(ros_node, lambda: round(9 * ts, 6) in late)
+    # a resent step answered twice is reported twice, in order
+    assert sorted(set(late)) == [round(k * ts, 6) for k in range(10)] and late == sorted(late)
 
 
 def test_a_monitor_whose_reader_matches_late_gets_every_lockstep_odometry(
