@@ -154,6 +154,12 @@ def test_the_leader_host_dying_stops_the_whole_cascade_in_time_and_it_resumes(tm
     (merlin3's data is stale delay_min earlier than the kill + leader_timeout).
     They say why, naming merlin3, stay stopped until merlin3 tracks again
     after the restart at 18 s, and then move.
+
+    Their own links can go stale at the kill too: in one stress run (2026-12-24) both of
+    their buffers released nothing for 1.1 s from the kill on (their leader data 1.5 and
+    1.6 s old), and merlin5 stopped as ``stale`` at merlin3's next step, 0.1 s after it.
+    Either reason is a right stop; the cascade must still reach them: each reports
+    ``upstream_stopped`` while merlin3 is stopped.
     """
     from merlin_formation import faults as FF
     from merlin_formation import scenario as S
@@ -179,8 +185,8 @@ def test_the_leader_host_dying_stops_the_whole_cascade_in_time_and_it_resumes(tm
         assert 0.0 < g['stop_after'] <= bound + 1e-6, run.explain(
             f'{r} stopped {g["stop_after"]:.2f} s after the kill > leader_timeout + ts = '
             f'{bound} s: {got}')
-        assert g['status'] == ('stale' if r in ('merlin2', 'merlin3') else 'upstream_stopped'), \
-            run.explain(f'{r}: {got}')
+        assert g['status'] in (('stale',) if r in ('merlin2', 'merlin3')
+                               else ('upstream_stopped', 'stale')), run.explain(f'{r}: {got}')
         assert g['resume_after'] is not None, run.explain(f'{r} never moved again: {got}')
     t_stale3 = t_kill + got['merlin3']['stop_after']
     t_ok3 = next((t for t, s in status['merlin3'] if t > t_back and s == 'ok'), None)
@@ -189,6 +195,10 @@ def test_the_leader_host_dying_stops_the_whole_cascade_in_time_and_it_resumes(tm
         t_stop = t_kill + got[r]['stop_after']
         assert 0.0 <= t_stop - t_stale3 <= 2 * scn.ts + 1e-6, run.explain(
             f'{r} stopped {t_stop - t_stale3:.2f} s after merlin3 reported stale > 2 ts')
+        t_up = next((t for t, s in status[r] if t >= t_stop - 1e-6 and s == 'upstream_stopped'),
+                    None)
+        assert t_up is not None and t_up < t_ok3, run.explain(
+            f'{r} never reported upstream_stopped while merlin3 was stopped: {got}')
         c = cmds[r]
         held = c[(c[:, 0] >= t_stop - 1e-6) & (c[:, 0] < t_ok3 - 1e-6)]
         assert len(held) and (held[:, 1] == 0.0).all(), run.explain(
