@@ -83,6 +83,11 @@ def station_topics(scn):
         f'/{r}/odom' for r in scn.robots}
 
 
+def durable_topics(scn):
+    """Return the station's topics that are transient local in lockstep: odom, target."""
+    return {'/target/odom', '/target/radius'} | {f'/{r}/odom' for r in scn.robots}
+
+
 def per_step_topics(scn):
     """Topics with one message per step that a complete recording holds."""
     return [f'/{r}/convoy' for r in scn.robots]

@@ -70,6 +70,11 @@ def station_topics(scn):
         f'/{r}/odom' for r in scn.robots}
 
 
+def durable_topics(scn):
+    """Return the station's topics that are transient local in lockstep: the odometry."""
+    return {f'/{r}/odom' for r in scn.robots}
+
+
 def per_step_topics(scn):
     """Topics with one message per step that a complete recording holds."""
     return [f'/{lk.follower}/formation' for lk in scn.links]

@@ -99,15 +99,19 @@ def test_without_privileges_hosts_exits_2_and_says_why(tmp_path, drop, missing):
         if not os.access(setpriv, os.X_OK):
             pytest.skip('setpriv (util-linux) is needed to drop capabilities for this test')
         cmd = [setpriv, '--inh-caps=-all', f'--bounding-set={drop}', *cmd]
-    before = set(H.namespaces()) if H.ip_command() else None
-    r = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
-    assert r.returncode == 2, r.stderr
-    assert 'needs root' in r.stderr, r.stderr
-    assert f"({' and '.join(missing)} missing)" in r.stderr, r.stderr
-    assert r.stderr.count('\n') == 1, r.stderr           # one clear line, no traceback
+    with subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                          text=True) as proc:            # setpriv execs: the runner's pid
+        _, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 2, stderr
+    assert 'needs root' in stderr, stderr
+    assert f"({' and '.join(missing)} missing)" in stderr, stderr
+    assert stderr.count('\n') == 1, stderr               # one clear line, no traceback
     assert not (tmp_path / 'x').exists()                 # nothing was created
-    if before is not None:
-        assert set(H.namespaces()) == before              # no namespace was made
+    if H.ip_command():
+        # no namespace of this run (``mln<pid>-...``); another test's run on the other
+        # xdist worker may make and remove its own meanwhile (stress, 2026-12-24)
+        ours = f'{H.PREFIX}{proc.pid}-'
+        assert not [n for n in H.namespaces() if n.startswith(ours)], H.namespaces()
 
 
 @needs_root

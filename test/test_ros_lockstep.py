@@ -461,6 +461,48 @@ def test_the_recorders_progress_skips_a_watchdog_stop_stamped_by_the_wall_clock(
         rec.destroy_node()
 
 
+def test_the_recorder_reads_the_stations_durable_topics_from_their_history(tmp_path, ros_node):
+    """
+    The station starts after the recorder, whose readers can match it after the first steps.
+
+    In lockstep the recorder reads the station's transient-local topics (the plug-in's
+    ``durable_topics``) so: here every message of one went out before the recorder
+    existed, and it still records all of them and reports their progress.  A paced station
+    topic that is volatile (``/clock``) does not set its pace: this recorder never gets
+    one, and would otherwise never report (stress, 2026-12-24: a ``--hosts`` convoy run's
+    recorder had no target data, and the sim waited 30 s at step 26 and failed).
+    """
+    from geometry_msgs.msg import Vector3Stamped
+
+    from merlin.ros_util import lockstep_qos
+    from merlin.sim.lockstep import OBSERVED_TOPIC, stamp_ns, step_ns
+    from merlin.sim.recorder import Recorder
+    from std_msgs.msg import Header
+    ts = 0.1
+    topic = f'/rec{os.getpid()}/target/radius'
+    observed = []
+    ros_node.create_subscription(Header, OBSERVED_TOPIC,
+                                 lambda m: observed.append(stamp_ns(m.stamp)), 50)
+    pub = ros_node.create_publisher(Vector3Stamped, topic, lockstep_qos())
+    msg = Vector3Stamped()
+    for k in range(11):                           # steps 0..10, before any reader
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(step_ns(k, ts), 1_000_000_000)
+        pub.publish(msg)
+    clock = f'/rec{os.getpid()}/clock'
+    rec = Recorder([(clock, 'rosgraph_msgs/msg/Clock', True),
+                    (topic, 'geometry_msgs/msg/Vector3Stamped', True)], {clock, topic}, ts,
+                   tmp_path / 'bag', durable={topic})
+    ros_node.executor_.add_node(rec)
+    try:
+        spin_until(ros_node, lambda: rec.counts().get(topic) == 11
+                   and observed and observed[-1] == step_ns(10, ts))
+        assert rec.counts().get(clock, 0) == 0
+    finally:
+        ros_node.executor_.remove_node(rec)
+        rec.close()
+        rec.destroy_node()
+
+
 def test_the_runners_clock_watch_gives_the_newest_clock_without_spinning(ros_node):
     """
     Faults fire at the newest ``/clock``, not at the recorder's view of it.

@@ -65,12 +65,20 @@ class Recorder(Node):
     ``/clock`` is read, for progress.  ``acks`` are the ack topics of the
     lockstep sources (the plug-in's ``source_ack_topics``); :meth:`unacked`
     says which have not acked a step yet.
+
+    ``durable`` (lockstep only: the plug-in's ``durable_topics``) are the station's
+    topics that are transient local; this node reads them so.  The station starts after
+    this node, and its readers can match the station's writers after the first steps
+    went out; a transient-local reader still gets them.  So of the station's paced
+    topics only the durable ones set the pace: one whose first messages this node never
+    got would hold it back for ever, because the sim waits for it a window ahead.
     """
 
-    def __init__(self, topics, station, ts, bag_path=None, acks=()):
+    def __init__(self, topics, station, ts, bag_path=None, acks=(), durable=()):
         super().__init__('scenario_recorder')
         self.topics = list(topics)
         self.station = set(station)
+        self.durable = set(durable)
         self.t = 0.0
         self._wall0 = None
         self._t0 = 0.0
@@ -84,14 +92,17 @@ class Recorder(Node):
         # a lockstep observer (docs/lockstep.md): the sim stays a window behind it. The
         # delayed buffer outputs and the 1 Hz diagnostics do not set the pace.
         self.progress = ObserverProgress(
-            [t for t, _, paced in topics if paced], ts) if topics else None
+            [t for t, _, paced in topics if paced and (t not in self.station
+                                                       or t in self.durable)],
+            ts) if topics else None
         self.observed = Header(frame_id=self.get_fully_qualified_name())
         self.observed_pub = self.create_publisher(Header, OBSERVED_TOPIC, 50)
         for topic, name, _ in topics:
             self.bag.add(topic, name)
             self.create_subscription(message_type(name), topic,
                                      lambda raw, topic=topic: self.on_raw(topic, raw),
-                                     qos, raw=True)
+                                     lockstep_qos(200) if topic in self.durable else qos,
+                                     raw=True)
         # /clock also deserialized, for progress
         self.create_subscription(Clock, '/clock', self.on_clock, qos)
         self.acked = dict.fromkeys(acks)         # ack topic -> newest stamp [ns]

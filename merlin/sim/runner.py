@@ -411,7 +411,9 @@ def run_ros(scn, args, out):
         rclpy.init(args=[])
         rec = Recorder(plug.recorded_topics(scn), plug.station_topics(scn), scn.ts,
                        out / 'bag' if record else None,
-                       acks=() if args.free_run else plug.source_ack_topics(scn))
+                       acks=() if args.free_run else plug.source_ack_topics(scn),
+                       durable=() if args.free_run else getattr(
+                           plug, 'durable_topics', lambda scn: ())(scn))
         ex = SingleThreadedExecutor()
         ex.add_node(rec)
         watch = ClockWatch()

@@ -160,7 +160,10 @@ def controller(name):
     and ``controller``), ``check(scn)``, ``node_specs(scn, **options)``,
     ``run_offline(scn, duration, out, plot)``, ``recorded_topics(scn)``,
     ``per_step_topics(scn)``, ``source_ack_topics(scn)``, ``station_topics(scn)``,
-    ``plot_bag(scn, bag, out)`` and ``format_summary(summary)``.
+    ``plot_bag(scn, bag, out)`` and ``format_summary(summary)``; optionally
+    ``durable_topics(scn)``: the station's topics that are transient local in
+    lockstep (the recorder reads them so, and paces on them; see
+    :class:`merlin.sim.recorder.Recorder`).
     """
     eps = controllers()
     if name not in eps:
