@@ -57,14 +57,34 @@ def ros_node():
     rclpy.try_shutdown()
 
 
+def spin_for(node, cond, seconds, step=0.02):
+    """Spin ``node`` until ``cond()`` or ``seconds`` pass; return ``cond()`` (no failure)."""
+    end = time.monotonic() + seconds
+    while not cond() and time.monotonic() < end:
+        node.executor_.spin_once(timeout_sec=step)
+    return bool(cond())
+
+
 def spin_until(node, cond, timeout=20.0, step=0.02):
     """Spin ``node`` until ``cond()`` is true; fail the test after ``timeout`` s."""
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if cond():
-            return True
-        node.executor_.spin_once(timeout_sec=step)
-    raise AssertionError(f'condition not met within {timeout} s')
+    if not spin_for(node, cond, timeout, step):
+        raise AssertionError(f'condition not met within {timeout} s')
+    return True
+
+
+def send_until_answered(node, send, answered, what, tries=20, period=1.0):
+    """
+    Call ``send()`` every ``period`` s until ``answered()``; fail after ``tries`` sends.
+
+    Discovery can be one-sided: a node's readers can match this test's writers only
+    after the first messages went out, and those are lost.  The sim resends an
+    unanswered step the same way.  ``what`` names the message in the failure.
+    """
+    for _ in range(tries):
+        send()
+        if spin_for(node, answered, period):
+            return
+    raise AssertionError(f'{what} not answered in {tries * period:g} s')
 
 
 def children(pid):

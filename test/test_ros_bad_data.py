@@ -14,7 +14,7 @@ import time
 from merlin.param import PatientCall
 import pytest
 
-from rosutil import spin_until
+from rosutil import send_until_answered, spin_until
 
 rclpy = pytest.importorskip('rclpy')
 pytestmark = pytest.mark.ros
@@ -63,14 +63,6 @@ def pump(node, seconds):
     end = time.monotonic() + seconds
     while (left := end - time.monotonic()) > 0:
         node.executor_.spin_once(timeout_sec=left)
-
-
-def answered_within(node, cond, seconds):
-    """Spin ``node`` until ``cond()`` or ``seconds`` pass; return ``cond()`` (no failure)."""
-    end = time.monotonic() + seconds
-    while not cond() and time.monotonic() < end:
-        node.executor_.spin_once(timeout_sec=0.02)
-    return bool(cond())
 
 
 def counted_per_report(reports, key, pred):
@@ -536,15 +528,13 @@ def test_convoy_agent_counts_the_own_odometry_steps_it_never_got(node_process, r
         sec_to_stamp(t, radius.header.stamp)
         radius.vector.x = 2.5
         sent.append(t)
-        # resent each second until answered: the agent's readers can match this test's
-        # writers only after the first messages went out (one-sided discovery)
-        for _ in range(20):
+
+        def send(t=t, radius=radius):
             pubs['target'].publish(_odom(t, 0.0, 0.0, 0.0, 0.0))
             pubs['radius'].publish(radius)
             pubs['own'].publish(_odom(t, 2.5, 0.0, math.pi / 2, 0.0))
-            if answered_within(n, lambda: cmds and abs(_stamp(cmds[-1]) - t) < 1e-6, 1.0):
-                break
-        assert cmds and abs(_stamp(cmds[-1]) - t) < 1e-6, f'step {k} not answered in 20 s'
+        send_until_answered(n, send, lambda t=t: cmds and abs(_stamp(cmds[-1]) - t) < 1e-6,
+                            f'step {k}')
         pump(n, 0.01)
     spin_until(n, lambda: reports and abs(reports[-1][0] - sent[-1]) < 1e-6)
     answered = sorted({round(_stamp(c), 6) for c in cmds if c.header.frame_id != 'watchdog'})
@@ -576,14 +566,11 @@ def test_a_monitor_whose_reader_matches_late_gets_every_lockstep_report(node_pro
     for k in range(10):                          # steps 0..9, each answered before the next
         def answered(k=k):
             return any(abs(_stamp(c) - k * ts) < 1e-9 for c in answers)
-        # resent each second until answered, as the sim resends step 0: the follower's
-        # readers can match this test's writers only after the first messages went out
-        for _ in range(20):
+
+        def send(k=k):
             rig.pub_lead(_lead(k * ts))
             rig.pub_own(_own(k * ts))
-            if answered_within(ros_node, answered, 1.0):
-                break
-        assert answered(), f'step {k} not answered in 20 s'
+        send_until_answered(ros_node, send, answered, f'step {k}')
     late = []
     ros_node.create_subscription(DiagnosticArray, f'{ns}/formation',
                                  lambda m: late.append(round(_stamp(m), 6)), lockstep_qos())

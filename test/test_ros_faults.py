@@ -155,9 +155,9 @@ def test_the_leader_host_dying_stops_the_whole_cascade_in_time_and_it_resumes(tm
     They say why, naming merlin3, stay stopped until merlin3 tracks again
     after the restart at 18 s, and then move.
 
-    Their own links can go stale at the kill too: in one stress run (2026-12-24) both of
-    their buffers released nothing for 1.1 s from the kill on (their leader data 1.5 and
-    1.6 s old), and merlin5 stopped as ``stale`` at merlin3's next step, 0.1 s after it.
+    Their own links can go stale at the kill too (seen once under ``tools/stress.sh``: both
+    of their buffers released nothing for over a second from the kill on), and then
+    merlin5 stops as ``stale`` at merlin3's next step, one period after it.
     Either reason is a right stop; the cascade must still reach them: each reports
     ``upstream_stopped`` while merlin3 is stopped.
     """
