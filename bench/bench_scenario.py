@@ -98,10 +98,11 @@ def tree(path, followers):
     return path
 
 
-def run(scenario, out, *extra):
+def run(scenario, out, *extra, env=None, cwd=None):
+    """Run ``merlin scenario`` (with ``env`` and in ``cwd`` if given); return its JSON."""
     cmd = [sys.executable, '-m', 'merlin', 'scenario', str(scenario), '--json', '--quiet',
            '--no-plot', '--out', str(out), *extra]
-    p = subprocess.run(cmd, capture_output=True, text=True, timeout=1800)
+    p = subprocess.run(cmd, capture_output=True, text=True, timeout=1800, env=env, cwd=cwd)
     if p.returncode != 0:
         raise SystemExit(f'scenario failed:\n{p.stderr[-3000:]}')
     return json.loads(p.stdout)

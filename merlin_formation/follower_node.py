@@ -62,8 +62,8 @@ at level WARN.  ``stamp_offset`` (free run only) injects clock skew: the
 node acts as if its clock were offset by that much.
 
 Cascades (docs/reliability.md): with ``leader_reports: true`` (set
-by ``merlin scenario`` for every follower whose leader is itself a
-follower, remapped to ``/<leader>/formation``) the follower also subscribes
+by ``merlin scenario`` without lockstep for every follower whose leader is
+itself a follower, remapped to ``/<leader>/formation``) the follower also subscribes
 ``leader/formation`` (``DiagnosticArray``, the leader's own report, one per
 leader step).  In free run, while the newest report is at most
 ``leader_timeout`` old and says that the leader stopped because it lost its

@@ -196,9 +196,10 @@ def node_specs(scn, summary_file=None, sim_overrides=(), extra_subscribers=0,
     only when every node is listening.  With ``lockstep`` the followers and
     delay buffers take part in the step protocol (docs/lockstep.md) and need
     no sim time: they compute from the stamps of their inputs.  A follower
-    whose leader is itself a follower (not through a camera) gets
-    ``leader_reports: true`` and ``leader/formation`` remapped to the
-    leader's ``formation`` (docs/reliability.md; ignored in lockstep).
+    whose leader is itself a follower (not through a camera) gets, without
+    lockstep, ``leader_reports: true`` and ``leader/formation`` remapped to
+    the leader's ``formation`` (docs/reliability.md; a lockstep follower
+    would only count and ignore them, so it does not subscribe).
     """
     expect = dict.fromkeys(scn.robots, 1)        # the monitor
     expect[scn.leader] += 1                      # the leader node
@@ -207,8 +208,10 @@ def node_specs(scn, summary_file=None, sim_overrides=(), extra_subscribers=0,
     for f in order(scn):
         lk = scn.link_of(f)
         expect[f] += 1                           # its follower node
+        # leader reports only in free run: the lockstep would ignore them, and each costs a
+        # DiagnosticArray delivery per step and sub-follower (docs/lockstep.md, Speed)
         reports = ((('leader/formation', f'/{lk.leader}/formation'),), (('leader_reports', True),)
-                   ) if lk.leader in scn.followers else ((), ())
+                   ) if lk.leader in scn.followers and not lockstep else ((), ())
         expect[lk.leader] += 1                   # its delay buffer, camera, or the follower
         if f in scn.cameras:
             from merlin_formation.visual import camera_specs

@@ -96,18 +96,19 @@ def test_robot_specs_with_leader_reports_read_the_leaders_formation_report(delay
 
 
 @pytest.mark.parametrize('lockstep', [True, False])
-def test_scenario_followers_of_followers_read_their_leaders_report(lockstep):
+def test_scenario_followers_of_followers_read_their_leaders_report_in_free_run(lockstep):
     scn = S.load('v_formation')
     fol = {s.namespace.strip('/'): s for s in S.node_specs(scn, lockstep=lockstep)
            if s.executable == 'follower'}
     for f, s in fol.items():
         leader = scn.link_of(f).leader
-        reports = leader in scn.followers           # merlin3 > merlin4, merlin5
+        # merlin3 > merlin4, merlin5; the lockstep ignores reports, so none subscribes
+        reports = leader in scn.followers and not lockstep
         assert (('leader_reports', True) in s.parameters) == reports, (f, s.parameters)
         assert dict(s.remappings).get('leader/formation') == (
             f'/{leader}/formation' if reports else None), (f, s.remappings)
     assert sorted(f for f, s in fol.items() if ('leader_reports', True) in s.parameters) == \
-        ['merlin4', 'merlin5']
+        ([] if lockstep else ['merlin4', 'merlin5'])
 
 
 @pytest.mark.parametrize('ns,leader,needle', [

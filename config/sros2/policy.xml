@@ -183,7 +183,6 @@
             <topic>/tf</topic>
           </topics>
           <topics subscribe="ALLOW">
-            <topic>/merlin3/formation</topic>
             <topic>/merlin4/leader/odom</topic>
             <topic>/merlin4/leader/odom/lockstep_ack</topic>
             <topic>/merlin4/odom</topic>
@@ -237,7 +236,6 @@
             <topic>/tf</topic>
           </topics>
           <topics subscribe="ALLOW">
-            <topic>/merlin3/formation</topic>
             <topic>/merlin5/leader/odom</topic>
             <topic>/merlin5/leader/odom/lockstep_ack</topic>
             <topic>/merlin5/odom</topic>
