@@ -1,17 +1,18 @@
 """
-Is one commit's lockstep slower than another's?  Both run in turn, in one sitting.
+Is one commit's lockstep slower than another's?  They run in turn, in one sitting.
 
 This machine is a shared VM whose speed drifts by a factor of two over hours,
 so a figure measured on another day cannot tell whether a change made the
 lockstep slower.  This bench runs the 1 + 20 scenario of
 ``bench_scenario.py`` (one process per node, no recording, the default mode)
-for each commit in turn, ``--rounds`` times, and prints each commit's
+for each commit in turn (two or more), ``--rounds`` times, and prints each commit's
 real-time factors and total CPU seconds of the node processes, with their
 medians.  The CPU total is the steadier measure: it does not count the time
 a process waits for the CPU.
 
     .venv/bin/python bench/bench_revs.py 05e4d55 HEAD --rounds 5
     .venv/bin/python bench/bench_revs.py 05e4d55 HEAD --rounds 3 -- --compose
+    .venv/bin/python bench/bench_revs.py 05e4d55 309e415 c224e2d HEAD --rounds 2 -- --compose
 
 Each commit is checked out with ``git worktree`` in a temporary directory
 and run from there (its packages first on ``PYTHONPATH``) with this
@@ -23,6 +24,7 @@ import os
 from pathlib import Path
 import statistics
 import subprocess
+import sys
 import tempfile
 
 from bench_scenario import deviation, run, tree_20
@@ -41,11 +43,18 @@ def worktree(rev, where):
 
 
 def main():
-    ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
-    ap.add_argument('revs', nargs=2, metavar='REV', help='two commits (any git revision)')
+    ap = argparse.ArgumentParser(
+        description=__doc__.split('\n\n')[0],
+        usage='%(prog)s REV REV [REV ...] [--rounds N] [-- SCENARIO_ARGS ...]')
+    ap.add_argument('revs', nargs='+', metavar='REV', help='two or more commits (git revisions)')
     ap.add_argument('--rounds', type=int, default=5, help='runs per commit, alternating')
-    ap.add_argument('extra', nargs='*', help='after --: arguments of merlin scenario')
-    a = ap.parse_args()
+    # after --: arguments of merlin scenario (argparse would take them for its own)
+    argv = sys.argv[1:]
+    cut = argv.index('--') if '--' in argv else len(argv)
+    a = ap.parse_args(argv[:cut])
+    a.extra = argv[cut + 1:]
+    if len(a.revs) < 2:
+        ap.error(f'{len(a.revs)} commit given: compare two or more')
     if a.rounds < 1:
         ap.error(f'--rounds = {a.rounds} must be >= 1')
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')

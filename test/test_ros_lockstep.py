@@ -384,6 +384,10 @@ def test_the_runners_recorder_sees_every_sources_acks_including_those_sent_befor
     rec = Recorder([], set(), ts, acks=[early, late])
     ros_node.executor_.add_node(rec)
     try:
+        # no ack reader while the run goes on (a delivery per source and step): made at the end
+        assert {s.topic_name for s in rec.subscriptions} == {'/clock'}
+        rec.watch_acks()
+        assert {s.topic_name for s in rec.subscriptions} == {'/clock', early, late}
         assert rec.unacked(step_ns(0, ts)) == [early, late]      # nothing heard yet
         spin_until(ros_node, lambda: rec.unacked(step_ns(3, ts)) == [late])
         assert rec.unacked(step_ns(4, ts)) == [early, late]      # step 4: just past

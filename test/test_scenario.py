@@ -156,12 +156,14 @@ def test_grouped_delay_buffers_share_one_process_with_one_link_each():
     assert len(specs) == len(S.node_specs(scn)) - 2
 
 
-def test_without_buffers_followers_hear_the_leader_directly():
-    specs = S.node_specs(S.load('no_delay'))
+@pytest.mark.parametrize('lockstep', [True, False])
+def test_without_buffers_followers_hear_the_leader_directly(lockstep):
+    specs = S.node_specs(S.load('no_delay'), lockstep=lockstep)
     assert 'delay_buffer' not in [s.executable for s in specs]
     f4 = next(s for s in specs if s.executable == 'follower' and s.namespace == '/merlin4')
-    assert dict(f4.remappings) == {'leader/odom': '/merlin3/odom',
-                                   'leader/formation': '/merlin3/formation'}
+    # the leader's report only in free run (the lockstep ignores it)
+    assert dict(f4.remappings) == {'leader/odom': '/merlin3/odom', **(
+        {} if lockstep else {'leader/formation': '/merlin3/formation'})}
 
 
 def _write(tmp_path, body):

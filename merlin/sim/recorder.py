@@ -3,10 +3,10 @@ In-process recorder of the scenario runner: every scenario topic to MCAP.
 
 Subscriptions take the serialized CDR bytes (``raw=True``) and hand them to
 :class:`merlin.sim.record.BagWriter` unchanged, stamped with sim time.
-It also follows ``/clock`` for the runner's progress and real-time factor,
-and the lockstep sources' acks, so that the runner stops the nodes only
-once every source has handled the last step's input; without a bag that
-is all it subscribes to.
+It also follows ``/clock`` for the runner's progress and real-time factor
+and, at the end of a run, the lockstep sources' acks, so that the runner
+stops the nodes only once every source has handled the last step's input;
+without a bag ``/clock`` is all it subscribes to while the run goes on.
 """
 import importlib
 import time
@@ -63,8 +63,12 @@ class Recorder(Node):
     station process (sim, leader or target, monitor) publishes, which the
     runner does not wait for before starting it.  Without a bag only
     ``/clock`` is read, for progress.  ``acks`` are the ack topics of the
-    lockstep sources (the plug-in's ``source_ack_topics``); :meth:`unacked`
-    says which have not acked a step yet.
+    lockstep sources (the plug-in's ``source_ack_topics``); their readers
+    are made only by :meth:`watch_acks`, at the end of the run: read all
+    along, each ack would cost a delivery to this process every step (20
+    per step for 1 + 20 robots).  They are transient local, as the sources'
+    writers, so a reader made late still gets each source's newest acks.
+    :meth:`unacked` then says which have not acked a step yet.
 
     ``durable`` (lockstep only: the plug-in's ``durable_topics``) are the station's
     topics that are transient local; this node reads them so.  The station starts after
@@ -106,7 +110,14 @@ class Recorder(Node):
         # /clock also deserialized, for progress
         self.create_subscription(Clock, '/clock', self.on_clock, qos)
         self.acked = dict.fromkeys(acks)         # ack topic -> newest stamp [ns]
-        for topic in self.acked:                 # transient local: none missed
+        self.watching_acks = False
+
+    def watch_acks(self):
+        """Subscribe to the sources' acks (the end of a run; transient local: none missed)."""
+        if self.watching_acks:
+            return
+        self.watching_acks = True
+        for topic in self.acked:
             self.create_subscription(PointStamped, topic,
                                      lambda m, topic=topic: self.on_ack(topic, m), lockstep_qos())
 

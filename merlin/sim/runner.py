@@ -416,7 +416,8 @@ def run_ros(scn, args, out):
                            plug, 'durable_topics', lambda scn: ())(scn))
         ex = SingleThreadedExecutor()
         ex.add_node(rec)
-        watch = ClockWatch()
+        # the newest /clock for the faults; none without faults (a delivery per step)
+        watch = ClockWatch() if schedule.pending else None
         # the station (the sim's process) starts last, once the recorder hears every
         # other node's topics: a reader that matches late misses the first messages
         station = specs[0]
@@ -445,7 +446,8 @@ def run_ros(scn, args, out):
                 exited[label] = code
                 log(args.quiet, f'[scenario] process {label} exited with code {code} at '
                     f't = {rec.t:.2f} s; going on (--keep-going)')
-            fire_faults(schedule, procs, specs, scn.params_file, max(rec.t, watch.now()),
+            fire_faults(schedule, procs, specs, scn.params_file,
+                        rec.t if watch is None else max(rec.t, watch.now()),
                         time.monotonic() - t_wall0, exited, args.quiet, net)
             now = time.monotonic()
             if now - t_wall0 > args.timeout:
@@ -477,6 +479,8 @@ def run_ros(scn, args, out):
         # the step after it): no controller waits for that input, so a source
         # stopped earlier would log final counts that miss it (docs/lockstep.md)
         after_end = step_ns(steps, scn.ts)
+        if gapless:
+            rec.watch_acks()        # transient local: the newest acks, read only now
         if gapless and spin_while(ex, lambda: rec.unacked(after_end), 10.0, alive):
             log(args.quiet, f'[scenario] no ack of t = {after_end * 1e-9:.2f} s (the end) from '
                 f'{rec.unacked(after_end)}: their final counts may miss the last step')
