@@ -10,9 +10,8 @@ real-time factors and total CPU seconds of the node processes, with their
 medians.  The CPU total is the steadier measure: it does not count the time
 a process waits for the CPU.
 
-    .venv/bin/python bench/bench_revs.py 05e4d55 HEAD --rounds 5
-    .venv/bin/python bench/bench_revs.py 05e4d55 HEAD --rounds 3 -- --compose
-    .venv/bin/python bench/bench_revs.py 05e4d55 309e415 c224e2d HEAD --rounds 2 -- --compose
+    .venv/bin/python bench/bench_revs.py 05e4d55 abc1347 HEAD --rounds 3
+    .venv/bin/python bench/bench_revs.py 05e4d55 abc1347 HEAD --rounds 3 -- --compose
 
 Each commit is checked out with ``git worktree`` in a temporary directory
 and run from there (its packages first on ``PYTHONPATH``) with this
