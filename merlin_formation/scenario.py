@@ -209,7 +209,7 @@ def node_specs(scn, summary_file=None, sim_overrides=(), extra_subscribers=0,
         lk = scn.link_of(f)
         expect[f] += 1                           # its follower node
         # leader reports only in free run: the lockstep would ignore them, and each costs a
-        # DiagnosticArray delivery per step and sub-follower (docs/lockstep.md, Speed)
+        # DiagnosticArray delivery per step and sub-follower (docs/lockstep.md)
         reports = ((('leader/formation', f'/{lk.leader}/formation'),), (('leader_reports', True),)
                    ) if lk.leader in scn.followers and not lockstep else ((), ())
         expect[lk.leader] += 1                   # its delay buffer, camera, or the follower
