@@ -117,6 +117,41 @@ def test_the_labels_are_the_processes_log_names():
         fault_schedule(args, grouped, 60.0)
 
 
+def test_a_restarted_process_gets_udp_on_localhost_and_no_shared_memory(tmp_path, monkeypatch):
+    """The runner's two profiles (``dds_environment``) and what a restart adds on top."""
+    import xml.etree.ElementTree as ET
+    from merlin.sim.runner import dds_environment, RESTART_PROFILE, restart_environment
+    # the set before the delete makes monkeypatch restore what dds_environment sets
+    for var in ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE',
+                'RMW_IMPLEMENTATION'):
+        monkeypatch.setenv(var, '')
+        monkeypatch.delenv(var)
+    profile = dds_environment(tmp_path, 20)                    # 2 * 20 + 8 = 48 peer ports
+    ns = {'d': 'http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles'}
+
+    def transports(path):
+        root = ET.parse(path).getroot()
+        return {t.findtext('d:type', namespaces=ns): t
+                for t in root.iterfind('.//d:transport_descriptor', ns)}, root
+    first, _ = transports(profile)
+    assert set(first) == {'SHM', 'UDPv4'}
+    again, root = transports(tmp_path / RESTART_PROFILE)
+    assert set(again) == {'UDPv4'}
+    udp = again['UDPv4']
+    assert udp.findtext('d:maxInitialPeersRange', namespaces=ns) == '48'
+    assert [a.text for a in udp.iterfind('d:interfaceWhiteList/d:address', ns)] == ['127.0.0.1']
+    assert [a.text for a in root.iterfind('.//d:initialPeersList//d:address', ns)] == \
+        ['127.0.0.1']
+    assert root.findtext('.//d:useBuiltinTransports', namespaces=ns) == 'false'
+    # LOCALHOST would make rmw_fastrtps add shared memory to the profile's transports
+    assert restart_environment(profile) == {
+        'FASTRTPS_DEFAULT_PROFILES_FILE': str(tmp_path.resolve() / RESTART_PROFILE),
+        'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SYSTEM_DEFAULT'}
+    assert restart_environment(None) == {}          # --hosts, another RMW, the user's profile
+    monkeypatch.setenv('FASTRTPS_DEFAULT_PROFILES_FILE', str(profile))
+    assert dds_environment(tmp_path / 'other', 20) is None
+
+
 @pytest.mark.parametrize('argv, words', [
     (['--fault', 'kill:merlin2/follower@5'], ['--fault needs --free-run']),
     (['--free-run', '--rate', '1', '--offline', '--fault', 'kill:merlin2/follower@5'],

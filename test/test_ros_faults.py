@@ -69,17 +69,36 @@ def test_a_follower_killed_and_restarted_rebuilds_its_history_and_re_converges(t
     is there, the newest own state serves (``max_extrapolation``) and it says
     ``tracking from the first step`` (stress, pass 4 on 87d1d8c: leader data
     stamped 9.0 s taken before own odometry stamped 8.9 s).
+
+    The first process talks over shared memory; the restarted one maps none
+    (``merlin.sim.runner.restart_profile``: with shared memory, Fast DDS 2.14
+    can leave a restarted process with no data at all; stress, first pass on
+    dc9db1f: 0 messages received in 26 s).
     """
     from merlin_formation import faults as FF
     from merlin_formation import scenario as S
+    maps = {}
+
+    def shm_of_follower(when):
+        def read(run):
+            pid = run.pid('merlin follower', '__node:=follower')
+            with open(f'/proc/{pid}/maps') as f:
+                maps[when] = pid, {line.split()[-1] for line in f if '/dev/shm/fastrtps' in line}
+        return read
     with Run(tmp_path, 'one_follower', '--free-run', '--rate', '1', '--duration', '35', '--fault',
-             'kill:merlin2/follower@6', '--fault', 'restart:merlin2/follower@8') as run:
+             'kill:merlin2/follower@6', '--fault', 'restart:merlin2/follower@8',
+             actions=[(3.0, shm_of_follower('first')),
+                      (12.0, shm_of_follower('restarted'))]) as run:
         code = run.wait(timeout=300)
     assert code == 0, run.explain(f'merlin scenario exited with {code}')
     summary = _summary(run)
     kill = _fired(summary, 'kill:merlin2_follower@6')
     restart = _fired(summary, 'restart:merlin2_follower@8')
     assert kill['exit_code'] == -9 and restart['pid'] != kill['pid']
+    assert [maps.get(k, (None,))[0] for k in ('first', 'restarted')] == \
+        [kill['pid'], restart['pid']], run.explain(f'shared memory read from {maps}')
+    assert any('fastrtps_port' in m for m in maps['first'][1]), maps
+    assert maps['restarted'][1] == set(), run.explain(f'the restarted follower maps {maps}')
     assert 'exited' not in summary, run.explain('the restarted follower is running at the end')
     logs = run.out / 'logs'
     assert 'counts:' not in (logs / 'merlin2_follower.1.log').read_text()      # killed

@@ -116,13 +116,14 @@ def run_offline(scn, args, out):
 class Processes:
     """The scenario's node processes; all are stopped on exit, whatever happens."""
 
-    def __init__(self, out, network=None, station=()):
+    def __init__(self, out, network=None, station=(), restart_env=None):
         self.out = out
         self.procs = []
         self.network = network          # --hosts: a merlin.sim.hosts.Network
         self.station = station
+        self.restart_env = restart_env or {}     # on top of the run's, when restarted
 
-    def start(self, spec, params_file):
+    def start(self, spec, params_file, restart=False):
         cmd = [sys.executable, '-m', 'merlin', spec.executable] + spec.ros_args(params_file)
         label = spec.label or ((spec.namespace.strip('/') + '_' if spec.namespace else '')
                                + spec.name)
@@ -134,7 +135,8 @@ class Processes:
             cmd = self.network.wrap(cmd, host)
         logf = open(self.out / 'logs' / f'{label}.log', 'w')
         # the node stops if this runner dies (merlin.cli.die_with_parent)
-        env = dict(os.environ, MERLIN_PARENT_PID=str(os.getpid()))
+        env = dict(os.environ, MERLIN_PARENT_PID=str(os.getpid()),
+                   **(self.restart_env if restart else {}))
         p = subprocess.Popen(cmd, stdout=logf, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                              start_new_session=True, env=env)
         self.procs.append((label, p, logf))
@@ -196,11 +198,12 @@ class Processes:
         return text
 
 
-def fastdds_profile(comment, transports):
+def fastdds_profile(comment, transports, builtin=''):
     """
     Return a Fast DDS profile (XML) that makes ``transports`` every participant's only ones.
 
-    ``transports`` are ``(id, type, extra XML)``, in the order of preference.
+    ``transports`` are ``(id, type, extra XML)``, in the order of preference;
+    ``builtin`` is the participant's ``<builtin>`` element (discovery), if any.
     """
     desc = ''.join(f"""
       <transport_descriptor>
@@ -216,7 +219,7 @@ def fastdds_profile(comment, transports):
     <transport_descriptors>{desc}
     </transport_descriptors>
     <participant profile_name="merlin_scenario" is_default_profile="true">
-      <rtps>
+      <rtps>{builtin}
         <userTransports>{user}
         </userTransports>
         <useBuiltinTransports>false</useBuiltinTransports>
@@ -240,6 +243,44 @@ def localhost_profile(peers):
         <maxInitialPeersRange>{peers}</maxInitialPeersRange>""")])
 
 
+def restart_profile(peers):
+    """
+    Return the profile of a process restarted on one machine: UDP on 127.0.0.1 only.
+
+    Fast DDS 2.14 has a restarted process reset the shared-memory port of the
+    killed one it takes over (a "zombie") by deleting its segment, while the
+    other processes can go on writing into the deleted segment
+    (eProsima/Fast-DDS#5053, #4728): the new process then gets no message at
+    all (stress, 2026-12-25: a restarted follower received 0 messages in
+    26 s; its first process 60 own messages in 6 s).  With no shared-memory
+    transport it opens no such port.  ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` would make
+    rmw_fastrtps add shared memory again, so the process gets
+    ``SYSTEM_DEFAULT`` (:func:`restart_environment`) and this profile keeps
+    it on localhost: only the loopback interface, and 127.0.0.1 as its
+    initial peers (``peers`` participant ports, as :func:`localhost_profile`).
+    """
+    return fastdds_profile(
+        """Written by merlin scenario for the processes that a restart fault
+     starts again.  UDP on 127.0.0.1 only: with shared memory, Fast DDS 2.14
+     would reset the killed process's port while the others still write
+     into it (eProsima/Fast-DDS#5053), and the new process would get no data.""",
+        [('merlin_udp', 'UDPv4', f"""
+        <interfaceWhiteList>
+          <address>127.0.0.1</address>
+        </interfaceWhiteList>
+        <maxInitialPeersRange>{peers}</maxInitialPeersRange>""")],
+        builtin="""
+        <builtin>
+          <initialPeersList>
+            <locator>
+              <udpv4>
+                <address>127.0.0.1</address>
+              </udpv4>
+            </locator>
+          </initialPeersList>
+        </builtin>""")
+
+
 def hosts_profile():
     """Return the profile of a run across hosts (``--hosts``): UDP only."""
     return fastdds_profile(
@@ -254,16 +295,39 @@ def dds_environment(out, processes):
     """
     Give every process a Fast DDS profile that discovers ``processes`` peers on localhost.
 
-    Left alone when the user chose another RMW or their own profile.
+    Left alone when the user chose another RMW or their own profile.  Also
+    writes the profile of restarted processes (:func:`restart_profile`);
+    :func:`restart_environment` gives it to them.
     """
     rmw = os.environ.get('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')
     if rmw != 'rmw_fastrtps_cpp' or os.environ.get('FASTRTPS_DEFAULT_PROFILES_FILE') \
             or os.environ.get('FASTDDS_DEFAULT_PROFILES_FILE'):
         return None
     path = (out / 'fastdds_profile.xml').resolve()
-    path.write_text(localhost_profile(max(32, 2 * processes + 8)))
+    peers = max(32, 2 * processes + 8)
+    path.write_text(localhost_profile(peers))
+    path.with_name(RESTART_PROFILE).write_text(restart_profile(peers))
     os.environ['FASTRTPS_DEFAULT_PROFILES_FILE'] = str(path)
     return path
+
+
+#: the file name of :func:`restart_profile`, beside the run's localhost profile
+RESTART_PROFILE = 'fastdds_profile_restart.xml'
+
+
+def restart_environment(profile):
+    """
+    Return the environment variables a restarted process gets on top of the run's.
+
+    ``profile`` is what :func:`dds_environment` returned: with the runner's
+    localhost profile, the UDP-only profile beside it, and a discovery range
+    under which rmw_fastrtps leaves the profile's transports alone; otherwise
+    (``--hosts``, already UDP only; another RMW; the user's own profile) nothing.
+    """
+    if profile is None:
+        return {}
+    return {'FASTRTPS_DEFAULT_PROFILES_FILE': str(profile.with_name(RESTART_PROFILE)),
+            'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SYSTEM_DEFAULT'}
 
 
 def robot_hosts(scn, specs):
@@ -394,12 +458,12 @@ def run_ros(scn, args, out):
     specs = node_specs((('expect_clock_subscribers', clock_readers(node_specs()) + 1),))
     schedule = fault_schedule(args, specs, duration,
                               robot_hosts(scn, specs) if args.hosts else None)
-    net = None
+    net = profile = None
     if args.hosts:
         net, servers = hosts_network(scn, specs, args, out)
     else:
-        dds_environment(out, len(specs) + 1)
-    procs = Processes(out, net, plug.STATION)
+        profile = dds_environment(out, len(specs) + 1)
+    procs = Processes(out, net, plug.STATION, restart_environment(profile))
     rec = watch = None
     done = False
     traffic = {}
@@ -572,7 +636,8 @@ def fire_faults(schedule, procs, specs, params_file, t, wall, exited, quiet, net
             (logs / f'{fault.label}.log').rename(logs / f'{fault.label}.{n}.log')
             procs.procs.remove(_entry(procs, fault.label))
             exited.pop(fault.label, None)
-            p = procs.start(next(s for s in specs if spec_label(s) == fault.label), params_file)
+            p = procs.start(next(s for s in specs if spec_label(s) == fault.label), params_file,
+                            restart=True)
         schedule.record(fault, t, wall, pid=p.pid, code=code)
         log(quiet, f'[scenario] fault {fault.text()} fired at t = {t:.2f} s (pid {p.pid})')
 
