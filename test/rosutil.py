@@ -111,3 +111,19 @@ def alive(pid):
             return f.read().rsplit(')', 1)[1].split()[0] != 'Z'
     except OSError:
         return False
+
+
+def runner_environment(monkeypatch, out, processes):
+    """
+    Give the node processes the runner's Fast DDS profiles; restored after the test.
+
+    Returns what :func:`merlin.sim.runner.dds_environment` returns: the path
+    of the run's localhost profile.
+    """
+    from merlin.sim.runner import dds_environment
+    # the set before the delete makes monkeypatch restore the variables as they were
+    for var in ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE'):
+        monkeypatch.setenv(var, '')
+        monkeypatch.delenv(var)
+    (out / 'logs').mkdir(exist_ok=True)
+    return dds_environment(out, processes)

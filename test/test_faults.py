@@ -121,12 +121,8 @@ def test_a_restarted_process_gets_udp_on_localhost_and_no_shared_memory(tmp_path
     """The runner's two profiles (``dds_environment``) and what a restart adds on top."""
     import xml.etree.ElementTree as ET
     from merlin.sim.runner import dds_environment, RESTART_PROFILE, restart_environment
-    # the set before the delete makes monkeypatch restore what dds_environment sets
-    for var in ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE',
-                'RMW_IMPLEMENTATION'):
-        monkeypatch.setenv(var, '')
-        monkeypatch.delenv(var)
-    profile = dds_environment(tmp_path, 20)                    # 2 * 20 + 8 = 48 peer ports
+    from rosutil import runner_environment
+    profile = runner_environment(monkeypatch, tmp_path, 20)    # 2 * 20 + 8 = 48 peer ports
     ns = {'d': 'http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles'}
 
     def transports(path):

@@ -32,6 +32,7 @@ import time
 from merlin import sros2
 from merlin.sim import scenario as S
 import pytest
+from rosutil import runner_environment
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = Path(__file__).resolve().parent / 'data' / 'sros2'
@@ -319,17 +320,6 @@ def test_the_comparison_names_both_directions():
         "/a/n publishes ['/a/y']: not granted by its profile",
         "/a/n: granted publish ['/a/x'] it does not use", '/b/n: not on the graph']
     assert differences(want, {'/a/n': want['/a/n'], '/b/n': want['/b/n']}) == []
-
-
-def runner_environment(monkeypatch, out, processes):
-    """Give the node processes the runner's Fast DDS profile; restored after the test."""
-    from merlin.sim.runner import dds_environment
-    # the set before the delete makes monkeypatch restore the variables as they were
-    for var in ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE'):
-        monkeypatch.setenv(var, '')
-        monkeypatch.delenv(var)
-    (out / 'logs').mkdir(exist_ok=True)
-    dds_environment(out, processes)
 
 
 def wait_for_graph(ex, node, want, procs, ready=lambda: True, timeout=50.0):
