@@ -53,7 +53,8 @@ def children(pid):
 def run(fault, duration, out):
     cmd = [sys.executable, '-m', 'merlin', 'scenario', 'convoy_experiment', '--free-run',
            '--rate', '0.5', '--duration', str(duration), '--no-plot', '--json', '--out',
-           str(out)] + (['--keep-going'] if fault == 'kill' else [])
+           str(out)] + (['--keep-going'] if fault == 'kill' else
+                        ['--udp', 'merlin2/convoy_agent'])     # paused: no shared memory
     p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     agent = None
     t_fault = None

@@ -113,6 +113,12 @@ def alive(pid):
         return False
 
 
+def shm_ports(pid):
+    """Return the Fast DDS shared-memory files that process ``pid`` maps (``/proc/PID/maps``)."""
+    with open(f'/proc/{pid}/maps') as f:
+        return {line.split()[-1] for line in f if '/dev/shm/fastrtps' in line}
+
+
 def runner_environment(monkeypatch, out, processes):
     """
     Give the node processes the runner's Fast DDS profiles; restored after the test.
@@ -122,7 +128,8 @@ def runner_environment(monkeypatch, out, processes):
     """
     from merlin.sim.runner import dds_environment
     # the set before the delete makes monkeypatch restore the variables as they were
-    for var in ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE'):
+    for var in ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE',
+                'RMW_IMPLEMENTATION'):            # the runner writes none for another RMW
         monkeypatch.setenv(var, '')
         monkeypatch.delenv(var)
     (out / 'logs').mkdir(exist_ok=True)

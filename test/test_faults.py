@@ -120,7 +120,7 @@ def test_the_labels_are_the_processes_log_names():
 def test_a_restarted_process_gets_udp_on_localhost_and_no_shared_memory(tmp_path, monkeypatch):
     """The runner's two profiles (``dds_environment``) and what a restart adds on top."""
     import xml.etree.ElementTree as ET
-    from merlin.sim.runner import dds_environment, RESTART_PROFILE, restart_environment
+    from merlin.sim.runner import dds_environment, UDP_PROFILE, udp_environment
     from rosutil import runner_environment
     profile = runner_environment(monkeypatch, tmp_path, 20)    # 2 * 20 + 8 = 48 peer ports
     ns = {'d': 'http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles'}
@@ -131,7 +131,7 @@ def test_a_restarted_process_gets_udp_on_localhost_and_no_shared_memory(tmp_path
                 for t in root.iterfind('.//d:transport_descriptor', ns)}, root
     first, _ = transports(profile)
     assert set(first) == {'SHM', 'UDPv4'}
-    again, root = transports(tmp_path / RESTART_PROFILE)
+    again, root = transports(tmp_path / UDP_PROFILE)
     assert set(again) == {'UDPv4'}
     udp = again['UDPv4']
     assert udp.findtext('d:maxInitialPeersRange', namespaces=ns) == '48'
@@ -140,12 +140,28 @@ def test_a_restarted_process_gets_udp_on_localhost_and_no_shared_memory(tmp_path
         ['127.0.0.1']
     assert root.findtext('.//d:useBuiltinTransports', namespaces=ns) == 'false'
     # LOCALHOST would make rmw_fastrtps add shared memory to the profile's transports
-    assert restart_environment(profile) == {
-        'FASTRTPS_DEFAULT_PROFILES_FILE': str(tmp_path.resolve() / RESTART_PROFILE),
+    assert udp_environment(profile) == {
+        'FASTRTPS_DEFAULT_PROFILES_FILE': str(tmp_path.resolve() / UDP_PROFILE),
         'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SYSTEM_DEFAULT'}
-    assert restart_environment(None) == {}          # --hosts, another RMW, the user's profile
+    assert udp_environment(None) == {}          # --hosts, another RMW, the user's profile
     monkeypatch.setenv('FASTRTPS_DEFAULT_PROFILES_FILE', str(profile))
     assert dds_environment(tmp_path / 'other', 20) is None
+
+
+def test_udp_goes_to_the_named_and_the_frozen_processes_and_refuses_others():
+    """``--udp`` names (either spelling) and every freeze fault's process; nothing else."""
+    from merlin.sim.runner import udp_labels
+    labels = ['sim', 'merlin1_leader', 'merlin2_delay_buffer', 'merlin2_follower']
+    schedule = F.FaultSchedule(F.check_faults(F.parse_faults(
+        ['freeze:merlin2/delay_buffer@5', 'thaw:merlin2/delay_buffer@8',
+         'kill:merlin1/leader@3', 'restart:merlin1/leader@4']), labels))
+    assert udp_labels([], schedule, labels) == {'merlin2_delay_buffer'}
+    assert udp_labels(['/merlin2/follower', 'sim'], schedule, labels) == \
+        {'merlin2_delay_buffer', 'merlin2_follower', 'sim'}
+    assert udp_labels(['merlin2_follower'], F.FaultSchedule([]), labels) == {'merlin2_follower'}
+    with pytest.raises(RuntimeError, match=r"--udp merlin9_follower: 'merlin9_follower' is not a "
+                                           r'process of this run; the processes are sim, '):
+        udp_labels(['merlin9/follower'], schedule, labels)
 
 
 @pytest.mark.parametrize('argv, words', [
@@ -153,6 +169,7 @@ def test_a_restarted_process_gets_udp_on_localhost_and_no_shared_memory(tmp_path
     (['--free-run', '--rate', '1', '--offline', '--fault', 'kill:merlin2/follower@5'],
      ['not --offline']),
     (['--free-run', '--rate', '1', '--fault', 'kill:merlin2/follower'], ['KIND:PROCESS@T']),
+    (['--offline', '--udp', 'merlin2/follower'], ['--udp', 'not --offline']),
 ])
 def test_the_runner_refuses_bad_faults_before_starting_anything(tmp_path, argv, words):
     out = subprocess.run([sys.executable, '-m', 'merlin', 'scenario', 'one_follower',

@@ -166,26 +166,37 @@ def test_a_neighbours_gamma_going_stale_is_handled_and_recovered(tmp_path):
     merlin2's agent frozen (SIGSTOP) for 2 s of wall time (1 s of sim time > stale_after).
 
     Its neighbours say it is silent and take it as a stopped car; when it
-    resumes they say both neighbours are fresh again; nobody comes closer
-    than 0.5 m and the ring ends evenly spread.
+    resumes they say both neighbours are fresh again, and so does merlin2
+    (it talks UDP, ``--udp``: no shared-memory port to lose while paused);
+    nobody comes closer than 0.5 m and the ring ends evenly spread.
     """
+    from rosutil import shm_ports
     robots = ['merlin1', 'merlin2', 'merlin3']
     frozen = []
+    maps = []
 
     def freeze(r):
+        maps.append(shm_ports(run.pid('convoy_agent', '__ns:=/merlin2')))
         frozen.append(_kill(r, signal.SIGSTOP))
 
     def thaw(r):
         os.kill(frozen[0], signal.SIGCONT)
+    # the paused agent on UDP: Fast DDS 2.14 shared memory can leave a paused process with no
+    # data after SIGCONT (CI on 0b44092: merlin2 got nothing after the thaw; udp_profile)
     with Run(tmp_path, 'convoy_experiment', '--free-run', '--rate', '0.5', '--duration', '10',
-             actions=[(3.0, freeze), (4.0, thaw)]) as run:
+             '--udp', 'merlin2/convoy_agent', actions=[(3.0, freeze), (4.0, thaw)]) as run:
         code = run.wait(timeout=300)
     assert code == 0, run.explain(f'merlin scenario exited with {code}')
+    assert maps == [set()], run.explain(f'the paused agent maps {maps}')
     for r in ('merlin1', 'merlin3'):
         log = (run.out / 'logs' / f'{r}_convoy_agent.log').read_text()
         assert 'merlin2 silent: taken as a stopped car' in log, log_tails(run.out)
         assert log.rindex('both neighbours fresh again') > log.index('merlin2 silent'), \
             log_tails(run.out)
+    # and merlin2 hears them again after its thaw (its neighbours' data had aged meanwhile)
+    log = (run.out / 'logs' / 'merlin2_convoy_agent.log').read_text()
+    assert log.rindex('both neighbours fresh again') > log.index(' silent: taken as'), \
+        log_tails(run.out)
     assert_clear_and_spread(run, robots, live=[])
     # the plot of a recording (what merlin scenario writes without --no-plot)
     from merlin.sim import scenario as S

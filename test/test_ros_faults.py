@@ -71,10 +71,11 @@ def test_a_follower_killed_and_restarted_rebuilds_its_history_and_re_converges(t
     stamped 9.0 s taken before own odometry stamped 8.9 s).
 
     The first process talks over shared memory; the restarted one maps none
-    (``merlin.sim.runner.restart_profile``: with shared memory, Fast DDS 2.14
+    (``merlin.sim.runner.udp_profile``: with shared memory, Fast DDS 2.14
     can leave a restarted process with no data at all; stress, first pass on
     dc9db1f: 0 messages received in 26 s).
     """
+    from rosutil import shm_ports
     from merlin_formation import faults as FF
     from merlin_formation import scenario as S
     maps = {}
@@ -82,8 +83,7 @@ def test_a_follower_killed_and_restarted_rebuilds_its_history_and_re_converges(t
     def shm_of_follower(when):
         def read(run):
             pid = run.pid('merlin follower', '__node:=follower')
-            with open(f'/proc/{pid}/maps') as f:
-                maps[when] = pid, {line.split()[-1] for line in f if '/dev/shm/fastrtps' in line}
+            maps[when] = pid, shm_ports(pid)
         return read
     with Run(tmp_path, 'one_follower', '--free-run', '--rate', '1', '--duration', '35', '--fault',
              'kill:merlin2/follower@6', '--fault', 'restart:merlin2/follower@8',
@@ -243,21 +243,40 @@ def test_a_frozen_link_stops_the_follower_and_a_process_frozen_at_the_end_is_sto
     for a kill) and resumes after the thaw.  The follower is still frozen
     when the run ends: the runner thaws it, stops it, and no process of the
     run is left.
+
+    Both frozen processes talk UDP from their start, the sim shared memory
+    (``merlin.sim.runner.udp_profile``: with shared memory, Fast DDS 2.14
+    can leave a paused process with no data after SIGCONT; stress, pass 9
+    on 87ba943: the buffer received 50 messages, all before the freeze),
+    and the buffer receives data after the thaw.
     """
-    from rosutil import alive
+    from rosutil import alive, shm_ports
     from merlin_formation import faults as FF
     from merlin_formation import scenario as S
     scn = S.load('one_follower')
     cfg = scn.followers['merlin2']
+    maps = {}
+
+    def read_maps(run):
+        for who, needles in (('buffer', ('delay_buffer', '__ns:=/merlin2')),
+                             ('follower', ('merlin follower', '__ns:=/merlin2')),
+                             ('sim', (' sim ', '__node:=sim'))):
+            maps[who] = shm_ports(run.pid(*needles))
     with Run(tmp_path, 'one_follower', '--free-run', '--rate', '1', '--duration', '16',
              '--fault', 'freeze:merlin2/delay_buffer@5', '--fault', 'thaw:merlin2/delay_buffer@8',
-             '--fault', 'freeze:merlin2/follower@13') as run:
+             '--fault', 'freeze:merlin2/follower@13', actions=[(2.0, read_maps)]) as run:
         code = run.wait(timeout=300)
         left = [p for p in run.kids if alive(p)]       # before the test's own clean-up
     assert code == 0, run.explain(f'merlin scenario exited with {code}')
+    assert set(maps) == {'buffer', 'follower', 'sim'}, run.explain(f'maps read: {maps}')
+    assert maps['buffer'] == maps['follower'] == set(), run.explain(f'frozen ones map {maps}')
+    assert any('fastrtps_port' in m for m in maps['sim']), maps
     summary = _summary(run)
     t_freeze = _fired(summary, 'freeze:merlin2_delay_buffer@5')['t']
     t_thaw = _fired(summary, 'thaw:merlin2_delay_buffer@8')['t']
+    received = node_counts(run.out / 'logs')['merlin2_delay_buffer']['received']
+    assert received > round(t_thaw / scn.ts) + 1, \
+        run.explain(f'the buffer received {received} messages: none after the thaw')
     got = FF.stops(run.out / 'bag', ['merlin2'], t_freeze, t_thaw)['merlin2']
     assert got['stop_after'] is not None and \
         0.0 < got['stop_after'] <= cfg.leader_timeout + scn.ts + 1e-6, run.explain(f'{got}')

@@ -209,7 +209,10 @@ def test_equal_offline_with_a_buffer_a_follower_and_the_sim_frozen_in_turn(tmp_p
     actions = [(5.0, _freeze('delay_buffer', '__ns:=/merlin4')),
                (15.0, _freeze('follower', '__ns:=/merlin3')),
                (25.0, _freeze(' sim ', '__node:=sim'))]
-    with Run(tmp_path, 'v_formation', '--duration', '40', actions=actions) as run:
+    # the paused ones on UDP: Fast DDS 2.14 shared memory can leave a paused process with
+    # no data after SIGCONT (merlin.sim.runner.udp_profile)
+    with Run(tmp_path, 'v_formation', '--duration', '40', '--udp', 'merlin4/delay_buffer',
+             '--udp', 'merlin3/follower', '--udp', 'sim', actions=actions) as run:
         run.wait()
     assert run.fired == [0, 1, 2], run.explain('not every node was frozen')
     assert_exact(run, 'v_formation', 40.0)
@@ -352,7 +355,7 @@ def test_drop_after_lets_a_run_go_on_without_a_silent_robot_and_logs_it(tmp_path
         time.sleep(8.0)                    # [s] wall: well over one lockstep timeout
         os.kill(pid, signal.SIGCONT)
 
-    with Run(tmp_path, str(mine), '--duration', '30', '--no-record',
+    with Run(tmp_path, str(mine), '--duration', '30', '--no-record', '--udp', 'merlin5/follower',
              actions=[(5.0, freeze_8s)]) as run:
         code = run.wait(timeout=200)
     assert run.fired == [0], run.explain('merlin5 was never frozen')

@@ -84,6 +84,12 @@ def parse_args(argv):
                          'link_up to a robot host (link_down:merlin5@10); repeat for more; '
                          'each is recorded in the summary (key "faults"); see '
                          'merlin/sim/faults.py')
+    ap.add_argument('--udp', action='append', default=[], metavar='PROCESS',
+                    help='the node process PROCESS (its log name, as for --fault) talks UDP '
+                         'on 127.0.0.1, not shared memory, from its start: for a process '
+                         'that you will pause (SIGSTOP, a debugger), since Fast DDS 2.14 can '
+                         'leave a paused process with no data after it goes on; a freeze '
+                         'fault implies it; repeat for more (docs/reliability.md)')
     ap.add_argument('--offline', action='store_true',
                     help='run the offline simulator instead of ROS nodes')
     ap.add_argument('--no-record', action='store_true', help='do not write the MCAP bag')
@@ -116,17 +122,17 @@ def run_offline(scn, args, out):
 class Processes:
     """The scenario's node processes; all are stopped on exit, whatever happens."""
 
-    def __init__(self, out, network=None, station=(), restart_env=None):
+    def __init__(self, out, network=None, station=(), udp_env=None, udp=()):
         self.out = out
         self.procs = []
         self.network = network          # --hosts: a merlin.sim.hosts.Network
         self.station = station
-        self.restart_env = restart_env or {}     # on top of the run's, when restarted
+        self.udp_env = udp_env or {}    # on top of the run's: restarted, paused (udp_labels)
+        self.udp = frozenset(udp)       # labels of the processes that get udp_env from the start
 
     def start(self, spec, params_file, restart=False):
         cmd = [sys.executable, '-m', 'merlin', spec.executable] + spec.ros_args(params_file)
-        label = spec.label or ((spec.namespace.strip('/') + '_' if spec.namespace else '')
-                               + spec.name)
+        label = spec_label(spec)
         if self.network is not None:
             from merlin.sim.hosts import placement
             host = placement(spec, self.station)
@@ -136,7 +142,7 @@ class Processes:
         logf = open(self.out / 'logs' / f'{label}.log', 'w')
         # the node stops if this runner dies (merlin.cli.die_with_parent)
         env = dict(os.environ, MERLIN_PARENT_PID=str(os.getpid()),
-                   **(self.restart_env if restart else {}))
+                   **(self.udp_env if restart or label in self.udp else {}))
         p = subprocess.Popen(cmd, stdout=logf, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                              start_new_session=True, env=env)
         self.procs.append((label, p, logf))
@@ -243,27 +249,38 @@ def localhost_profile(peers):
         <maxInitialPeersRange>{peers}</maxInitialPeersRange>""")])
 
 
-def restart_profile(peers):
+def udp_profile(peers):
     """
-    Return the profile of a process restarted on one machine: UDP on 127.0.0.1 only.
+    Return the profile of a process restarted or paused on one machine: UDP on 127.0.0.1 only.
 
-    Fast DDS 2.14 has a restarted process reset the shared-memory port of the
-    killed one it takes over (a "zombie") by deleting its segment, while the
-    other processes can go on writing into the deleted segment
-    (eProsima/Fast-DDS#5053, #4728): the new process then gets no message at
-    all (stress, 2026-12-25: a restarted follower received 0 messages in
-    26 s; its first process 60 own messages in 6 s).  With no shared-memory
-    transport it opens no such port.  ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` would make
-    rmw_fastrtps add shared memory again, so the process gets
-    ``SYSTEM_DEFAULT`` (:func:`restart_environment`) and this profile keeps
-    it on localhost: only the loopback interface, and 127.0.0.1 as its
-    initial peers (``peers`` participant ports, as :func:`localhost_profile`).
+    Fast DDS 2.14 shared memory fails two kinds of process:
+
+    * a restarted one: it takes over the shared-memory port of the killed
+      one (a "zombie") by deleting its segment, while the other processes
+      can go on writing into the deleted segment (eProsima/Fast-DDS#5053,
+      #4728), and it gets no message at all (stress, 2026-12-25: a
+      restarted follower received 0 messages in 26 s; its first process 60
+      own messages in 6 s);
+    * a paused one (SIGSTOP, ``--fault freeze``): after SIGCONT it can get
+      no message at all (stress on 87ba943 and CI on 0b44092: a delay
+      buffer frozen 3 s, a convoy agent frozen 2 s; everything they
+      received came before the freeze).  Likely the port health check: a
+      listener that does not answer it within ``healthy_check_timeout_ms``
+      (default 1000 ms) is taken for dead and its port is made anew.
+
+    With no shared-memory transport such a process opens no port to lose.
+    ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` would make rmw_fastrtps
+    add shared memory again, so the process gets ``SYSTEM_DEFAULT``
+    (:func:`udp_environment`) and this profile keeps it on localhost: only
+    the loopback interface, and 127.0.0.1 as its initial peers (``peers``
+    participant ports, as :func:`localhost_profile`).
     """
     return fastdds_profile(
         """Written by merlin scenario for the processes that a restart fault
-     starts again.  UDP on 127.0.0.1 only: with shared memory, Fast DDS 2.14
-     would reset the killed process's port while the others still write
-     into it (eProsima/Fast-DDS#5053), and the new process would get no data.""",
+     starts again, a freeze fault pauses, or the udp option names.  UDP on 127.0.0.1
+     only: with shared memory, Fast DDS 2.14 can leave such a process with no
+     data (a restarted one: eProsima/Fast-DDS#5053; a paused one: its port
+     taken for dead).""",
         [('merlin_udp', 'UDPv4', f"""
         <interfaceWhiteList>
           <address>127.0.0.1</address>
@@ -296,8 +313,8 @@ def dds_environment(out, processes):
     Give every process a Fast DDS profile that discovers ``processes`` peers on localhost.
 
     Left alone when the user chose another RMW or their own profile.  Also
-    writes the profile of restarted processes (:func:`restart_profile`);
-    :func:`restart_environment` gives it to them.
+    writes the profile of restarted and paused processes (:func:`udp_profile`);
+    :func:`udp_environment` gives it to them.
     """
     rmw = os.environ.get('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')
     if rmw != 'rmw_fastrtps_cpp' or os.environ.get('FASTRTPS_DEFAULT_PROFILES_FILE') \
@@ -306,18 +323,18 @@ def dds_environment(out, processes):
     path = (out / 'fastdds_profile.xml').resolve()
     peers = max(32, 2 * processes + 8)
     path.write_text(localhost_profile(peers))
-    path.with_name(RESTART_PROFILE).write_text(restart_profile(peers))
+    path.with_name(UDP_PROFILE).write_text(udp_profile(peers))
     os.environ['FASTRTPS_DEFAULT_PROFILES_FILE'] = str(path)
     return path
 
 
-#: the file name of :func:`restart_profile`, beside the run's localhost profile
-RESTART_PROFILE = 'fastdds_profile_restart.xml'
+#: the file name of :func:`udp_profile`, beside the run's localhost profile
+UDP_PROFILE = 'fastdds_profile_udp.xml'
 
 
-def restart_environment(profile):
+def udp_environment(profile):
     """
-    Return the environment variables a restarted process gets on top of the run's.
+    Return the environment variables a restarted or paused process gets on top of the run's.
 
     ``profile`` is what :func:`dds_environment` returned: with the runner's
     localhost profile, the UDP-only profile beside it, and a discovery range
@@ -326,7 +343,7 @@ def restart_environment(profile):
     """
     if profile is None:
         return {}
-    return {'FASTRTPS_DEFAULT_PROFILES_FILE': str(profile.with_name(RESTART_PROFILE)),
+    return {'FASTRTPS_DEFAULT_PROFILES_FILE': str(profile.with_name(UDP_PROFILE)),
             'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SYSTEM_DEFAULT'}
 
 
@@ -463,7 +480,11 @@ def run_ros(scn, args, out):
         net, servers = hosts_network(scn, specs, args, out)
     else:
         profile = dds_environment(out, len(specs) + 1)
-    procs = Processes(out, net, plug.STATION, restart_environment(profile))
+    procs = Processes(out, net, plug.STATION, udp_environment(profile),
+                      udp_labels(args.udp, schedule, [spec_label(s) for s in specs]))
+    if procs.udp and procs.udp_env:
+        log(args.quiet, '[scenario] UDP on 127.0.0.1, not shared memory: '
+            + ', '.join(sorted(procs.udp)))
     rec = watch = None
     done = False
     traffic = {}
@@ -602,6 +623,23 @@ def fault_schedule(args, specs, duration, hosts=None):
     except ValueError as exc:
         raise RuntimeError(str(exc)) from None
     return F.FaultSchedule(faults)
+
+
+def udp_labels(udp, schedule, labels):
+    """
+    Return the labels of the processes that talk UDP from their start (:func:`udp_profile`).
+
+    Those named by ``--udp`` (``udp``, as for ``--fault``: ``merlin2/follower``
+    or ``merlin2_follower``) and every process a ``freeze`` fault of
+    ``schedule`` pauses.  A name that is not a process of the run
+    (``labels``) is refused with the list of them.
+    """
+    out = {F.normalize_label(name) for name in udp}
+    for name in sorted(out):
+        if name not in labels:
+            raise RuntimeError(f"--udp {name}: '{name}' is not a process of this run; "
+                               f"the processes are {', '.join(labels)}")
+    return out | {f.label for f in schedule.pending if f.kind == 'freeze'}
 
 
 def _entry(procs, label):
@@ -795,6 +833,8 @@ def _main(args=None):
             if a.offline or not a.free_run:
                 raise S.ScenarioError('--fault needs --free-run (in lockstep a stopped node '
                                       'stops the clock) and a ROS run, not --offline')
+        if a.udp and a.offline:
+            raise S.ScenarioError('--udp names node processes of a ROS run, not --offline')
         if a.rate < 0 or (a.free_run and not a.rate > 0):
             raise S.ScenarioError(f'--rate {a.rate} must be >= 0, and > 0 with --free-run')
         if (a.discovery_server or a.discovery_backup) and not a.hosts:
